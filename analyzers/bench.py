@@ -174,39 +174,95 @@ def format_rerun(res: dict[str, Any]) -> str:
 
 
 def raw_sink_main(endpoint: str, expected: int, timeout: float = 120.0) -> None:
-    """The baseline's receiving process: count ``pag/**`` samples, then publish the elapsed time."""
+    """The baseline's receiving process: take ``pag/*/*`` samples (payload bytes, nothing else)
+    the way the analyzer does, then publish the count and the time from the first to the last."""
     import json as _json
+    import threading
 
     import zenoh
 
     from recorders.zenoh_io import reliable_publisher, zenoh_config
 
     s = zenoh.open(zenoh_config(listen=[endpoint]))
-    sub = s.declare_subscriber("pag/*/pose", zenoh.handlers.FifoChannel(200_000))
+    lock = threading.Lock()
+    state = {"n": 0, "first": 0.0, "last": 0.0}
+
+    def on_sample(smp: zenoh.Sample) -> None:
+        with lock:
+            smp.payload.to_bytes()
+            now = time.monotonic()
+            state["first"] = state["first"] or now
+            state["last"] = now
+            state["n"] += 1
+
+    sub = s.declare_subscriber("pag/*/*", on_sample)
     done = reliable_publisher(s, "bench/raw/done")
     print("ready", flush=True)
-    n, first, deadline = 0, None, time.monotonic() + timeout
-    while n < expected and time.monotonic() < deadline:
-        smp = sub.try_recv()
-        if smp is None:
-            time.sleep(0.0005)
-            continue
-        smp.payload.to_bytes()
-        first = first or time.monotonic()
-        n += 1
-    elapsed = time.monotonic() - (first or time.monotonic())
+    deadline = time.monotonic() + timeout
+    while state["n"] < expected and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sub.undeclare()
     time.sleep(0.2)
-    done.put(_json.dumps({"received": n, "elapsed_s": elapsed}).encode())
+    done.put(_json.dumps({"received": state["n"], "elapsed_s": state["last"] - state["first"]}).encode())
     time.sleep(0.5)
     s.close()
 
 
-def bench_live(paths: list, robots: int = 20, quick: bool = False) -> dict[str, Any]:
-    """The live path on 127.0.0.1: replay ``robots`` robots at rate 0 into one analyzer process;
-    poses/s with zero loss and publish-to-grammar latency, against the raw zenoh rate of the same
-    pose payloads between the same two kinds of process; then latency at ~20,000 poses/s."""
-    import json as _json
+def _free_endpoint() -> str:
     import socket
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{so.getsockname()[1]}"
+
+
+def _replay_cmd(paths: list, endpoint: str, rate: float, batch: int) -> list[str]:
+    """``pagstream replay``; robots are staggered over one 200 Hz period (independent controllers)."""
+    import sys
+
+    args = [sys.executable, "-m", "pagstream", "replay", *map(str, paths), "--rate", str(rate)]
+    return [*args, "--batch", str(batch), "--stagger", "0.005", "--connect", endpoint, "--json"]
+
+
+def _raw_run(paths: list, batch: int, messages: int) -> dict[str, Any]:
+    """``pagstream replay --rate 0`` into a process that only receives: messages/s."""
+    import json as _json
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from recorders.zenoh_io import zenoh_config
+
+    ep = _free_endpoint()
+    code = f"from analyzers.bench import raw_sink_main; raw_sink_main({ep!r}, {messages})"
+    sink = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    got: list[dict] = []
+    try:
+        sink.stdout.readline()
+        s = zenoh.open(zenoh_config(connect=[ep]))
+        done = s.declare_subscriber("bench/raw/done", lambda smp: got.append(_json.loads(smp.payload.to_bytes())))
+        subprocess.run(_replay_cmd(paths, ep, 0.0, batch), capture_output=True, text=True, timeout=600)
+        deadline = time.monotonic() + 120
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        done.undeclare()
+        s.close()
+    finally:
+        if sink.poll() is None:
+            try:
+                sink.wait(30)
+            except subprocess.TimeoutExpired:
+                sink.kill()
+                sink.wait()
+    raw = got[0] if got else {"received": 0, "elapsed_s": float("nan")}
+    return {"messages": raw["received"], "messages_per_s": raw["received"] / raw["elapsed_s"]}
+
+
+def _analyzer_run(paths: list, rate: float, batch: int) -> dict[str, Any]:
+    """``pagstream replay`` into ``pagstream analyze``: poses/s from the first symbol out to the last
+    final annotation, poses lost, and publish-to-grammar latency from the attachment's send time."""
+    import json as _json
     import subprocess
     import sys
     import threading
@@ -216,157 +272,107 @@ def bench_live(paths: list, robots: int = 20, quick: bool = False) -> dict[str, 
     from recorders.replay import attachment_time
     from recorders.zenoh_io import zenoh_config
 
-    def port() -> int:
-        with socket.socket() as so:
-            so.bind(("127.0.0.1", 0))
-            return so.getsockname()[1]
-
-    paths = [paths[i % len(paths)] for i in range(robots)]
-    from recorders.replay import fleet_plan
-
-    plan = fleet_plan(paths)
-    n_poses = sum(1 for _, _, items in plan for _, st, _ in items if st == "pose")
-    res: dict[str, Any] = {"live_robots": robots, "live_poses": n_poses}
-
-    # raw baseline: the same pose payloads into a process that only receives them
-    ep = f"tcp/127.0.0.1:{port()}"
-    sink = subprocess.Popen(
-        [sys.executable, "-c", f"from analyzers.bench import raw_sink_main; raw_sink_main({ep!r}, {n_poses})"],
+    ep = _free_endpoint()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pagstream", "analyze", "--listen", ep, "--idle", "600"],
         stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
     )
+    robots = len(paths)
+    finals: set[str] = set()
+    lat: list[float] = []
+    marks = {"first": 0.0, "last": 0.0}
+    lock = threading.Lock()
+
+    def on_grammar(smp: zenoh.Sample) -> None:
+        t = attachment_time(smp.attachment)
+        with lock:
+            marks["first"] = marks["first"] or time.monotonic()
+            if t is not None:
+                lat.append((time.time_ns() - t) / 1e6)
+
+    def on_ann(smp: zenoh.Sample) -> None:
+        if b'"final"' in smp.payload.to_bytes():
+            with lock:
+                finals.add(str(smp.key_expr).split("/")[1])
+                marks["last"] = time.monotonic()
+
     try:
-        sink.stdout.readline()
+        while "analyzing" not in proc.stderr.readline():
+            if proc.poll() is not None:
+                raise RuntimeError("analyzer did not start")
         s = zenoh.open(zenoh_config(connect=[ep]))
-        got = []
-        done = s.declare_subscriber("bench/raw/done", lambda smp: got.append(_json.loads(smp.payload.to_bytes())))
-        _replay_poses(s, paths)
+        subs = [s.declare_subscriber("pag/*/grammar", on_grammar), s.declare_subscriber("pag/*/annotation", on_ann)]
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        # the publisher is its own process: one process both publishing with BLOCK and receiving
+        # the answers in callbacks can deadlock under load
+        rep = subprocess.run(_replay_cmd(paths, ep, rate, batch), capture_output=True, text=True, timeout=600)
+        sent = _json.loads(rep.stdout.strip().splitlines()[-1])["sent"]
         deadline = time.monotonic() + 120
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.05)
-        done.undeclare()
+        while len(finals) < robots and time.monotonic() < deadline:
+            time.sleep(0.02)
+        elapsed = (marks["last"] or time.monotonic()) - (marks["first"] or t0)
+        for x in subs:
+            x.undeclare()
         s.close()
     finally:
-        sink.wait(30) if sink.poll() is None else None
-        if sink.poll() is None:
-            sink.kill()
-    raw = got[0] if got else {"received": 0, "elapsed_s": float("nan")}
-    res["raw_zenoh_poses_per_s"] = raw["received"] / raw["elapsed_s"] if raw["elapsed_s"] else float("nan")
-    res["raw_zenoh_received"] = raw["received"]
-
-    def analyzer_run(rate: float) -> dict[str, Any]:
-        ep = f"tcp/127.0.0.1:{port()}"
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "pagstream", "analyze", "--listen", ep, "--idle", "600"],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        finals: set[str] = set()
-        lat: list[float] = []
-        symbols = [0]
-        t_last = [0.0]
-        t_first = [0.0]
-        lock = threading.Lock()
-
-        def on_grammar(smp) -> None:
-            t = attachment_time(smp.attachment)
-            with lock:
-                if not symbols[0]:
-                    t_first[0] = time.monotonic()
-                symbols[0] += 1
-                if t is not None:
-                    lat.append((time.time_ns() - t) / 1e6)
-
-        def on_ann(smp) -> None:
-            if b'"final"' in smp.payload.to_bytes():
-                with lock:
-                    finals.add(str(smp.key_expr).split("/")[1])
-                    t_last[0] = time.monotonic()
-
+        proc.send_signal(2)
         try:
-            while "analyzing" not in proc.stderr.readline():
-                if proc.poll() is not None:
-                    raise RuntimeError("analyzer did not start")
-            s = zenoh.open(zenoh_config(connect=[ep]))
-            subs = [s.declare_subscriber("pag/*/grammar", on_grammar), s.declare_subscriber("pag/*/annotation", on_ann)]
-            time.sleep(0.5)
-            t0 = time.monotonic()
-            # the publisher is its own process: one process both publishing with BLOCK and receiving
-            # the answers in callbacks can deadlock under load
-            rep = subprocess.run(
-                [
-                    sys.executable,
-                    "-m",
-                    "pagstream",
-                    "replay",
-                    *map(str, paths),
-                    "--rate",
-                    str(rate),
-                    "--connect",
-                    ep,
-                    "--json",
-                ],
-                capture_output=True,
-                text=True,
-                timeout=600,
-            )
-            sent = _json.loads(rep.stdout.strip().splitlines()[-1])["sent"]
-            deadline = time.monotonic() + 120
-            while len(finals) < robots and time.monotonic() < deadline:
-                time.sleep(0.02)
-            elapsed = (t_last[0] or time.monotonic()) - (t_first[0] or t0)  # from the first symbol out
-            for x in subs:
-                x.undeclare()
-            s.close()
-        finally:
-            proc.send_signal(2)
-            try:
-                out, err = proc.communicate(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                out, err = proc.communicate()
-        lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-        if not lines:
-            raise RuntimeError(f"the analyzer gave no counters (exit {proc.returncode}): {err[-500:]}")
-        stats = _json.loads(lines[-1])["stats"]
-        poses_in = sum(r["poses"] for r in stats["robots"].values())
-        sent_poses = sum(v for k, v in sent.items() if k.endswith("/pose"))
-        return {
-            "poses_per_s": poses_in / elapsed,
-            "lost": sent_poses - poses_in,
-            "finals": len(finals),
-            "latency_ms_p50": float(np.percentile(lat, 50)) if lat else float("nan"),
-            "latency_ms_p99": float(np.percentile(lat, 99)) if lat else float("nan"),
-            "symbols_received": symbols[0],
-        }
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    if not lines:
+        raise RuntimeError(f"the analyzer gave no counters (exit {proc.returncode}): {err[-500:]}")
+    stats = _json.loads(lines[-1])["stats"]
+    poses_in = sum(r["poses"] for r in stats["robots"].values())
+    return {
+        "poses_per_s": poses_in / elapsed,
+        "poses": poses_in,
+        "messages_sent": sum(sent.values()),
+        "finals": len(finals),
+        "latency_ms_p50": float(np.percentile(lat, 50)) if lat else float("nan"),
+        "latency_ms_p99": float(np.percentile(lat, 99)) if lat else float("nan"),
+        "symbols_received": len(lat),
+    }
 
-    full = analyzer_run(0.0)
-    res.update({f"live_{k}": v for k, v in full.items()})
-    res["live_vs_raw_zenoh"] = full["poses_per_s"] / res["raw_zenoh_poses_per_s"]
-    # paced: robots at 200 Hz each, sped up to ~20,000 poses/s in all
-    rate = 20_000 / (200.0 * robots)
-    paced = analyzer_run(rate)
+
+def bench_live(paths: list, robots: int = 20, batch: int = 10) -> dict[str, Any]:
+    """The live path on 127.0.0.1: ``robots`` robots replayed at rate 0 into one analyzer, with one
+    pose per message and with ``batch`` poses per message, each against the raw zenoh rate of the
+    same messages from the same replay process into a process that only receives them; then
+    latency with the fleet paced to 20,000 poses/s (the longest recording on every robot, so
+    every robot streams for the whole measurement)."""
+    from recorders.replay import fleet_plan, replay_schedule
+
+    fleet = [paths[i % len(paths)] for i in range(robots)]
+    plan = fleet_plan(fleet)
+    n_poses = sum(1 for _, _, items in plan for _, st, _ in items if st == "pose")
+    res: dict[str, Any] = {"live_robots": robots, "live_poses": n_poses, "live_batch": batch}
+    for size, tag in ((1, "live"), (batch, "batched")):
+        messages = len(replay_schedule(plan, batch=size))
+        raw = _raw_run(fleet, size, messages)
+        run = _analyzer_run(fleet, 0.0, size)
+        raw_poses = raw["messages_per_s"] * n_poses / messages  # poses/s carried by those messages
+        res.update({f"{tag}_{k}": v for k, v in run.items()})
+        res[f"{tag}_lost"] = n_poses - run["poses"]
+        res[f"{tag}_raw_messages_per_s"] = raw["messages_per_s"]
+        res[f"{tag}_raw_poses_per_s"] = raw_poses
+        res[f"{tag}_vs_raw_zenoh"] = run["poses_per_s"] / raw_poses
+    poses_of = {p: [t for t, st, _ in fleet_plan([p])[0][2] if st == "pose"] for p in set(map(str, paths))}
+    longest = max(poses_of, key=lambda p: len(poses_of[p]))
+    ts = poses_of[longest]
+    per_robot = len(ts)
+    rate = 20_000 / (robots * per_robot / ((ts[-1] - ts[0]) / 1e9))
+    paced = _analyzer_run([longest] * robots, rate, 1)
     res.update({f"paced_{k}": v for k, v in paced.items()})
-    res["paced_target_poses_per_s"] = 200.0 * robots * rate
+    res["paced_lost"] = robots * per_robot - paced["poses"]
+    res["paced_target_poses_per_s"] = 20_000.0
+    res["paced_rate"] = rate
     return res
-
-
-def _replay_poses(session, paths) -> None:
-    """The pose payloads of ``paths`` as fast as taken (the baseline's publisher)."""
-    from pagstream import messages as msg
-    from recorders.replay import fleet_plan, send_time_attachment
-    from recorders.zenoh_io import reliable_publisher, wait_matching
-
-    plan = fleet_plan(paths)
-    pubs = {robot: reliable_publisher(session, msg.key(robot, "pose")) for _, robot, _ in plan}
-    wait_matching(list(pubs.values()), 10)
-    items = [(robot, d) for _, robot, its in plan for _, st, d in its if st == "pose"]
-    for robot, d in items:
-        pubs[robot].put(d, attachment=send_time_attachment())
-    time.sleep(0.3)
-    for p in pubs.values():
-        p.undeclare()
 
 
 def bench_memory(run, total: int = 1_000_000, first: int = 100_000) -> dict[str, Any]:

@@ -18,6 +18,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from pagstream import messages as msg
 from pagstream.encoders import DEFAULT_STEP, make_encoder
 from pagstream.errors import DecodeError
@@ -27,6 +29,7 @@ __all__ = ["RobotAnalyzer", "Analyzer", "mcap_inputs"]
 log = logging.getLogger(__name__)
 
 Output = tuple[str, str, dict[str, Any], int]  # robot, stream, payload, pose sample index
+_MAX_ROUTES = 65_536  # keys remembered with their parsed route (bounded: keys come from the network)
 
 
 @dataclass
@@ -62,7 +65,8 @@ class RobotAnalyzer:
 
     def pose(self, p: msg.Pose) -> tuple[list[Output], str | None]:
         """Feed one pose; returns the outputs and, if it was skipped, the fault kind."""
-        if not all(math.isfinite(v) for v in p.xyz):
+        x, y, z = p.xyz
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             return [], "nonfinite"
         if self._last_t is not None and p.t_ns <= self._last_t:
             return [], "duplicate" if p.t_ns == self._last_t else "backwards"
@@ -70,12 +74,39 @@ class RobotAnalyzer:
         if not self._open:
             self._open, self._sample = True, 0
             self.runs += 1
-        sample = self._sample
         self._sample += 1
         self.poses += 1
-        g = self._enc.push(p.t_ns, p.xyz)
+        return self._outputs(self._enc.push(p.t_ns, p.xyz)), None
+
+    def pose_batch(self, b: msg.PoseBatch) -> tuple[list[Output], dict[str, int], np.ndarray]:
+        """Feed a batch of poses; returns the outputs, the skipped poses per fault kind, and the
+        accepted poses' indices into the batch. The same checks, in the same order, as ``pose``."""
+        t = b.t_ns
+        finite = np.isfinite(b.xyz).all(axis=1)
+        before = np.iinfo(np.int64).min if self._last_t is None else self._last_t
+        latest = np.maximum.accumulate(np.where(finite, t, before))  # latest accepted time so far
+        prev = np.concatenate([[before], latest[:-1]])
+        ok = finite & (t > prev)
+        faults = {
+            "nonfinite": int((~finite).sum()),
+            "duplicate": int((finite & (t == prev)).sum()),
+            "backwards": int((finite & (t < prev)).sum()),
+        }
+        idx = np.flatnonzero(ok)
+        if not idx.size:
+            return [], faults, idx
+        self._last_t = int(t[idx[-1]])
+        if not self._open:
+            self._open, self._sample = True, 0
+            self.runs += 1
+        self._sample += idx.size
+        self.poses += idx.size
+        return self._outputs(self._enc.push(t[idx], b.xyz[idx])), faults, idx
+
+    def _outputs(self, g) -> list[Output]:
+        """The messages for new symbols: grammar, a log line, and the annotation after each."""
         out: list[Output] = []
-        for s, t in zip(g.symbol.tolist(), g.time.tolist(), strict=True):
+        for s, t, sample in zip(g.symbol.tolist(), g.time.tolist(), g.sample.tolist(), strict=True):
             out.append((self.robot, "grammar", msg.symbol_payload(t, self.symbols, s, self._name, self.base), sample))
             line = f"grammar #{self.symbols}: {s} {self._names[s]}"
             out.append((self.robot, "log", msg.log_payload(t, line, "DEBUG"), sample))
@@ -89,7 +120,7 @@ class RobotAnalyzer:
                     self._said = said
                     text = f"behavior {a['behavior']}, outcome {a['outcome']} (p_failure {a['outcome_score']:.2f})"
                     out.append((self.robot, "log", msg.log_payload(t, text), sample))
-        return out, None
+        return out
 
     def close_run(self) -> list[Output]:
         """End the current run: the final annotation (with the whole-run outcome), state reset."""
@@ -160,11 +191,13 @@ class Analyzer:
         self.outputs: dict[str, int] = {}
         self._seen: dict[str, float] = {}
         self._attachment = None
+        self._routes: dict[str, tuple[str, str, bool]] = {}  # key -> robot, stream, wanted
+        self._last_tick = -math.inf
 
     # -- faults ---------------------------------------------------------------------------
-    def fault(self, robot: str, kind: str, detail: str = "") -> None:
+    def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
         n = self.faults.get((robot, kind), 0)
-        self.faults[(robot, kind)] = n + 1
+        self.faults[(robot, kind)] = n + count
         if n == 0:
             log.warning(
                 "robot %s: %s%s; skipped (further ones are only counted)", robot, kind, f" ({detail})" if detail else ""
@@ -188,12 +221,18 @@ class Analyzer:
         self._attachment = attachment
         now = time.monotonic() if now is None else now
         log_time = time.time_ns() if log_time is None else log_time
-        try:
-            robot, stream = msg.split_topic(key)
-        except DecodeError as err:
-            self.fault("?", "bad key", str(err))
-            return
-        if stream in msg.OUTPUT_STREAMS or not self.wants(robot):
+        route = self._routes.get(key)
+        if route is None:
+            try:
+                robot, stream = msg.split_topic(key)
+            except DecodeError as err:
+                self.fault("?", "bad key", str(err))
+                return
+            route = (robot, stream, stream not in msg.OUTPUT_STREAMS and self.wants(robot))
+            if len(self._routes) < _MAX_ROUTES:
+                self._routes[key] = route
+        robot, stream, wanted = route
+        if not wanted:
             return
         try:
             self._handle(robot, stream, data, log_time, now)
@@ -233,6 +272,16 @@ class Analyzer:
             if self.sink is not None:
                 self.sink.log_pose(robot, ra.sample, parsed.t_ns, parsed.xyz)
             self._send(outs, log_time)
+        elif stream == "poses":
+            outs, faults, idx = ra.pose_batch(parsed)
+            for kind, n in faults.items():
+                if n:
+                    self.fault(robot, kind, count=n)
+            if self.sink is not None and idx.size:
+                first = ra.sample - idx.size + 1
+                for k, i in enumerate(idx.tolist()):
+                    self.sink.log_pose(robot, first + k, int(parsed.t_ns[i]), parsed.xyz[i])
+            self._send(outs, log_time)
         elif stream == "transition":
             if self.sink is not None:
                 self.sink.log_transition(robot, ra.sample, parsed.t_ns, parsed.behavior)
@@ -267,6 +316,9 @@ class Analyzer:
         if self.idle is None:
             return
         now = time.monotonic() if now is None else now
+        if now - self._last_tick < min(self.idle / 4, 0.1):
+            return
+        self._last_tick = now
         for robot, seen in list(self._seen.items()):
             if now - seen > self.idle:
                 del self._seen[robot]

@@ -23,7 +23,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
 from .dataset import EXTRAS
-from .features import EditDistanceClassifier, PhaseHistogram, pad_grammars
+from .features import EditDistanceClassifier, PhaseCounts, PhaseHistogram, pad_grammars
 
 __all__ = [
     "make_behavior_model",
@@ -183,13 +183,24 @@ class OutcomeScorer(_LinearCache):
     min_symbols: int = 20
 
     def score(self, prefix: np.ndarray) -> float:
+        """P(failure) of a grammar prefix (1D int array)."""
         if prefix.size < self.min_symbols:
             return 0.0
-        profile = self.model[0].transform(pad_grammars([prefix]))
+        return self.score_features(self.model[0].transform(pad_grammars([prefix]))[0])
+
+    def score_features(self, features: np.ndarray) -> float:
+        """P(failure) from the first step's output for one prefix (shape (n_features,))."""
         mean, scale, coef, intercept = self._linear(self.model, start=1)
-        z = float((((profile - mean) / scale) @ coef.T + intercept)[0, 0])
+        z = float(((features - mean) / scale) @ coef[0] + intercept[0])
         p_last = 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0
-        return p_last if list(self.model.classes_)[-1] == "failure" else 1.0 - p_last
+        return p_last if self.model.classes_[-1] == "failure" else 1.0 - p_last
+
+    def phase_counts(self) -> PhaseCounts | None:
+        """An incremental equivalent of the first step, when it is a plain ``PhaseHistogram``."""
+        first = self.model[0]
+        if type(first) is PhaseHistogram and first.n_extra == 0:
+            return PhaseCounts(first.n_phases, first.n_symbols)
+        return None
 
 
 class Annotation(dict):
@@ -238,6 +249,8 @@ class RollingClassifier:
         self._score = 0.0
         self._n = 0
         self._last: Annotation | None = None
+        self._phases = self.scorer.phase_counts()
+        self._feats = np.zeros((1, self.tracker.base + 2))
 
     def _features(self, symbol: int, t_ns: int) -> np.ndarray:
         if len(self._window) == self._window.maxlen:
@@ -245,7 +258,10 @@ class RollingClassifier:
         self._window.append(symbol)
         self._counts[symbol] += 1
         t = (t_ns - self._t0) / 1e9
-        return np.r_[self._counts / len(self._window), np.log1p(self._n), np.log1p(max(t, 0.0))][None, :]
+        f = self._feats
+        np.divide(self._counts, len(self._window), out=f[0, :-2])
+        f[0, -2], f[0, -1] = math.log1p(self._n), math.log1p(max(t, 0.0))
+        return f
 
     def push(self, symbol: int, t_ns: int) -> Annotation:
         """Annotate after one symbol (an int of the DCC alphabet) completed at ``t_ns``."""
@@ -257,12 +273,22 @@ class RollingClassifier:
         e = self.tracker.emissions(self._features(symbol, int(t_ns)))
         self._alpha = self.tracker.filter(e, self._alpha)[-1]
         self._symbols.append(symbol)
+        phases = self._phases
+        if phases is not None:
+            phases.push(symbol)
         if len(self._symbols) > self.max_symbols:
             half = len(self._symbols) // 2
             self._symbols = self._symbols[:half:2] + self._symbols[half:]
+            if phases is not None:
+                phases.flush()
+                for s in self._symbols:
+                    phases.push(s)
         self._n += 1
         if self._n % self.score_every == 0:
-            self._score = self.scorer.score(np.asarray(self._symbols))
+            if phases is None:
+                self._score = self.scorer.score(np.asarray(self._symbols))
+            elif len(self._symbols) >= self.scorer.min_symbols:
+                self._score = self.scorer.score_features(phases.profile())
         self._last = self._annotation(self._score)
         return self._last
 

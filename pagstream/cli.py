@@ -274,7 +274,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res.update(bench_live(_recordings(a.recordings or [str(BUNDLED)]), robots=a.robots))
+            res.update(bench_live(_recordings(a.recordings or [str(BUNDLED)]), robots=a.robots, batch=a.batch))
     if a.memory:
         from analyzers.bench import bench_memory
 
@@ -287,18 +287,19 @@ def cmd_bench(a: argparse.Namespace) -> int:
         print(format_bench(res))
         print(format_rerun(res))
         if a.live:
+            for tag, what in (("live", "1 pose"), ("batched", f"{res['live_batch']} poses")):
+                print(
+                    f"  live path, {res['live_robots']} robots at --rate 0, {what} per message, one analyzer:"
+                    f" {res[f'{tag}_poses_per_s']:,.0f} poses/s, lost {res[f'{tag}_lost']}"
+                    f" = {res[f'{tag}_vs_raw_zenoh']:.0%} of the raw zenoh rate of the same messages"
+                    f" ({res[f'{tag}_raw_poses_per_s']:,.0f} poses/s);"
+                    f" publish->grammar p50 {res[f'{tag}_latency_ms_p50']:.1f} ms,"
+                    f" p99 {res[f'{tag}_latency_ms_p99']:.1f} ms (queueing)"
+                )
             print(
-                f"  live path, {res['live_robots']} robots at --rate 0 into one analyzer:"
-                f" {res['live_poses_per_s']:,.0f} poses/s, lost {res['live_lost']},"
-                f" = {res['live_vs_raw_zenoh']:.0%} of the raw zenoh rate of the same payloads"
-                f" ({res['raw_zenoh_poses_per_s']:,.0f} poses/s);"
-                f" publish->grammar p50 {res['live_latency_ms_p50']:.2f} ms,"
-                f" p99 {res['live_latency_ms_p99']:.2f} ms"
-            )
-            print(
-                f"  live path paced at {res['paced_target_poses_per_s']:,.0f} poses/s:"
+                f"  live path paced at {res['paced_target_poses_per_s']:,.0f} poses/s (1 pose per message):"
                 f" {res['paced_poses_per_s']:,.0f} poses/s, lost {res['paced_lost']},"
-                f" latency p50 {res['paced_latency_ms_p50']:.2f} ms, p99 {res['paced_latency_ms_p99']:.2f} ms"
+                f" publish->grammar p50 {res['paced_latency_ms_p50']:.2f} ms, p99 {res['paced_latency_ms_p99']:.2f} ms"
             )
         if a.memory:
             lo, hi = res["memory_poses"]
@@ -481,7 +482,17 @@ def cmd_replay(a: argparse.Namespace) -> int:
     stop = _stop_event()
     session = open_session(a)
     try:
-        sent = replay(session, paths, rate=a.rate, rename=a.robot, loops=a.loop, wait=a.wait, stop=stop)
+        sent = replay(
+            session,
+            paths,
+            rate=a.rate,
+            rename=a.robot,
+            loops=a.loop,
+            batch=a.batch,
+            stagger=a.stagger,
+            wait=a.wait,
+            stop=stop,
+        )
     finally:
         session.close()
     if a.json:
@@ -554,14 +565,14 @@ def cmd_analyze(a: argparse.Namespace) -> int:
 
     outputs = None
     if session is not None:
-        from recorders.zenoh_io import OutputPublisher
+        from recorders.zenoh_io import Publishers
 
-        outputs = OutputPublisher(session)
+        outputs = Publishers(session)
 
     def emit(robot: str, stream: str, data: bytes, log_time: int, attachment=None) -> None:
         key = f"pag/{robot}/{stream}"
         if outputs is not None:
-            outputs.publish(key, data, attachment)
+            outputs.put(key, data, attachment)
         if writer is not None:
             writer.write_key(key, data, log_time)
 
@@ -582,6 +593,9 @@ def cmd_analyze(a: argparse.Namespace) -> int:
         idle=a.idle,
         accept=accept,
     )
+    from pagstream.encoders import load_kernels
+
+    load_kernels()  # before the first pose arrives
     last_stats = last_flush = time.monotonic()
 
     def periodic(now: float) -> None:
@@ -603,21 +617,26 @@ def cmd_analyze(a: argparse.Namespace) -> int:
                     if stop.is_set():
                         break
             else:
+                import threading
+
                 import zenoh
 
-                sub = session.declare_subscriber(f"pag/{a.robots or '*'}/*", zenoh.handlers.FifoChannel(a.queue))
-                print("analyzing pag/<robot>/{pose,transition,wrench,outcome}", file=sys.stderr, flush=True)
-                t_end = None if a.duration is None else time.monotonic() + a.duration
-                while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
-                    s = sub.try_recv()
-                    if s is None:
-                        time.sleep(0.001)
-                    else:
+                lock = threading.Lock()  # zenoh calls back from its own threads; ticks run here
+
+                def on_sample(s: zenoh.Sample) -> None:
+                    with lock:
                         an.handle(str(s.key_expr), s.payload.to_bytes(), attachment=_att(s))
-                    periodic(time.monotonic())
-                while (s := sub.try_recv()) is not None:  # what has arrived is still analysed
-                    an.handle(str(s.key_expr), s.payload.to_bytes(), attachment=_att(s))
+
+                sub = session.declare_subscriber(
+                    f"pag/{a.robots or '*'}/*", on_sample, allowed_origin=zenoh.Locality.REMOTE
+                )
+                print("analyzing pag/<robot>/{pose,poses,transition,wrench,outcome}", file=sys.stderr, flush=True)
+                t_end = None if a.duration is None else time.monotonic() + a.duration
+                while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end):
+                    with lock:
+                        periodic(time.monotonic())
                 sub.undeclare()
+                lock.acquire()  # a callback still running finishes first
         finally:
             an.close()
             if writer is not None:
@@ -630,7 +649,7 @@ def cmd_analyze(a: argparse.Namespace) -> int:
                 session.close()
     stats = an.stats()
     if outputs is not None:
-        stats["zenoh_outputs"] = {"sent": outputs.sent, "dropped": outputs.dropped}
+        stats["zenoh_outputs"] = {"sent": outputs.sent}
     print(json.dumps({"stats": stats}))
     return 0
 
@@ -861,6 +880,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast; 0 = as fast as taken)")
     p.add_argument("--robot", metavar="NAME", help="publish as NAME (several recordings: NAME-<i>)")
     p.add_argument("--loop", type=int, default=1, metavar="N", help="play N times, timestamps moving on")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        metavar="N",
+        help="send poses N per message on pag/<robot>/poses (pag.PoseBatch); 1 = one pose per pag/<robot>/pose",
+    )
+    p.add_argument(
+        "--stagger",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="start robot i of n i/n*S seconds (recording time) later, so robots are not in lockstep",
+    )
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="seconds to wait for subscribers")
     p.add_argument("--json", action="store_true", help="print the counts as JSON")
     add_zenoh_args(p)
@@ -910,7 +943,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--idle", type=float, default=5.0, metavar="S", help="close a run after S seconds of silence")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--stats", type=float, metavar="S", help="print counters to stderr every S seconds")
-    p.add_argument("--queue", type=int, default=100_000, help="receive queue length (samples)")
     _encoder_args(p)
     _ros_args(p)
     add_zenoh_args(p)
@@ -940,6 +972,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer repeats (noisier)")
     p.add_argument("--live", action="store_true", help="also the live path over zenoh on 127.0.0.1")
     p.add_argument("--robots", type=int, default=20, help="robots for --live (default: 20)")
+    p.add_argument("--batch", type=int, default=10, metavar="N", help="poses per message for the batched --live run")
     p.add_argument("--memory", action="store_true", help="also resident memory after 100k vs 1M poses")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_bench)

@@ -7,7 +7,12 @@ Each step after the first gives one symbol: the row of the DCC base closest to `
 the reference frame. FF uses the frame of the previous step; AFF holds a frame until the tangent has
 turned more than ``alpha_p = pi / 2**(p+1)`` away from it, then realigns it to the tangent.
 
-Decisions (the same for batch and streaming, which share one kernel):
+Batch and streaming share one kernel, a sequential loop over samples compiled with numba
+(``cache=True``: compiled once per install, then loaded in a few tenths of a second). Any chunking
+of the same samples runs the same float operations in the same order, so streaming equals batch
+bit for bit, and a push costs one call whatever its size.
+
+Decisions:
 
 * **Rest emits nothing.** A symbol is a unit of path, not of time: a robot that does not move
   completes no step. The null symbol (row 0) keeps the paper's numbering and is never emitted.
@@ -28,6 +33,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from .dcc import alpha as _alpha
@@ -43,6 +49,7 @@ __all__ = [
     "make_encoder",
     "encode",
     "frenet_frames",
+    "load_kernels",
 ]
 
 DEFAULT_STEP = 1e-3
@@ -52,10 +59,6 @@ while a 30-50 mm simulated trial still gives 30-50 symbols and a real trial 150-
 
 DEFAULT_MAX_JUMP = 1e-2
 """Default jump threshold, metres per sample: 10 mm in 5 ms is 2 m/s, beyond what the arm does."""
-
-_PARALLEL = 1e-12  # |t_{j-1} x t_j| below this: the normal is undefined
-_MIN_CHORD = 1e-9  # metres; a chord this short has no direction
-
 
 class Grammar(NamedTuple):
     """Symbols with the input sample that completed each one.
@@ -86,6 +89,193 @@ class Grammar(NamedTuple):
         return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls._fields))
 
 
+_PARALLEL = 1e-12  # |t_{j-1} x t_j| below this: the normal is undefined
+_MIN_CHORD = 1e-9  # metres; a chord this short has no direction
+
+# Slots of the encoder state arrays shared with the kernel.
+_F_RAW, _F_OFF, _F_X, _F_P, _F_T, _F_N, _F_NV, _F_FT, _F_FN, _F_FB, _F_S = 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30
+_F_STEP, _F_MAX_JUMP, _F_COS_A, _F_DIRS = 31, 32, 33, 34  # parameters, then the base: (3,) per direction
+_I_SAMPLES, _I_ACCEPTED, _I_NONFINITE, _I_BACKWARDS, _I_JUMPS = 0, 1, 2, 3, 4
+_I_HAS_T, _I_HAS_X, _I_HAS_TAN, _I_NEXT_J, _I_N_IN = 5, 6, 7, 8, 9
+_I_ADAPTIVE, _I_ROOM, _I_N_DIRS, _I_USED, _I_FRAMES = 10, 11, 12, 13, 14
+_I_SIZE = 15
+_STAT_NAMES = ("samples", "accepted", "nonfinite", "backwards", "jumps")
+
+
+@numba.njit(cache=True, nogil=True)
+def _default_normal(f, at, to):
+    """Write into ``f[to:to+3]`` the world axis least aligned with the unit vector ``f[at:at+3]``, made orthogonal."""
+    t0, t1, t2 = f[at], f[at + 1], f[at + 2]
+    a0 = a1 = a2 = 0.0
+    m0, m1, m2 = abs(t0), abs(t1), abs(t2)
+    if m0 <= m1 and m0 <= m2:
+        a0 = 1.0
+    elif m1 <= m2:
+        a1 = 1.0
+    else:
+        a2 = 1.0
+    d = a0 * t0 + a1 * t1 + a2 * t2
+    w0, w1, w2 = a0 - d * t0, a1 - d * t1, a2 - d * t2
+    lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    f[to], f[to + 1], f[to + 2] = w0 / lw, w1 / lw, w2 / lw
+
+
+@numba.njit(cache=True, nogil=True)
+def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
+    """Run samples ``xyz[i]`` (metres) at times ``t[i]`` through the encoder state ``f``/``st``/``tbuf[0]``.
+
+    Sequential by construction, so any chunking of the same samples does the same float operations
+    in the same order. Writes symbols and sample indices to ``out[0]``/``out[1]``, their times to
+    ``tbuf[1:]`` and, when ``frames`` has rows, each unit step's frame (t, n, b) to ``frames``. Stops
+    early, before a sample, when fewer than ``st[_I_ROOM]`` output slots are left. Returns the number of
+    symbols written (-1 when the shapes do not match); samples consumed and frames written go to ``st``.
+    """
+    n = xyz.shape[0]
+    if t.shape[0] != n or xyz.shape[1] != 3:
+        return -1
+    step, max_jump, cos_a = f[_F_STEP], f[_F_MAX_JUMP], f[_F_COS_A]
+    adaptive = st[_I_ADAPTIVE] != 0
+    stop_room = st[_I_ROOM]
+    n_dirs = st[_I_N_DIRS]
+    first = st[_I_N_IN]
+    n_out = 0
+    n_fr = 0
+    want_frames = frames.shape[0] > 0
+    cap = out.shape[1]
+    i = 0
+    while i < n:
+        if cap - n_out < stop_room:
+            break
+        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+        tv = t[i]
+        i += 1
+        st[_I_SAMPLES] += 1
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or tv - tv != 0:
+            st[_I_NONFINITE] += 1
+            continue
+        if st[_I_HAS_T] and not tv > tbuf[0]:
+            st[_I_BACKWARDS] += 1
+            continue
+        tbuf[0] = tv
+        st[_I_HAS_T] = 1
+        st[_I_ACCEPTED] += 1
+        if st[_I_HAS_X]:
+            d0, d1, d2 = x - f[_F_RAW], y - f[_F_RAW + 1], z - f[_F_RAW + 2]
+            if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > max_jump:
+                st[_I_JUMPS] += 1
+                f[_F_OFF] += -d0
+                f[_F_OFF + 1] += -d1
+                f[_F_OFF + 2] += -d2
+        f[_F_RAW], f[_F_RAW + 1], f[_F_RAW + 2] = x, y, z
+        b0, b1, b2 = x + f[_F_OFF], y + f[_F_OFF + 1], z + f[_F_OFF + 2]
+        if not st[_I_HAS_X]:
+            st[_I_HAS_X] = 1
+            f[_F_X], f[_F_X + 1], f[_F_X + 2] = b0, b1, b2
+            f[_F_P], f[_F_P + 1], f[_F_P + 2] = b0, b1, b2
+            continue
+        x0, x1, x2 = f[_F_X], f[_F_X + 1], f[_F_X + 2]
+        e0, e1, e2 = b0 - x0, b1 - x1, b2 - x2
+        s0 = f[_F_S]
+        s1 = s0 + math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        j = st[_I_NEXT_J]
+        while j * step <= s1:
+            frac = (j * step - s0) / (s1 - s0)
+            j += 1
+            q0, q1, q2 = x0 + frac * e0, x1 + frac * e1, x2 + frac * e2
+            c0, c1, c2 = q0 - f[_F_P], q1 - f[_F_P + 1], q2 - f[_F_P + 2]
+            f[_F_P], f[_F_P + 1], f[_F_P + 2] = q0, q1, q2
+            length = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+            if not length > _MIN_CHORD:
+                continue
+            v0, v1, v2 = c0 / length, c1 / length, c2 / length
+            if not st[_I_HAS_TAN]:
+                st[_I_HAS_TAN] = 1
+                f[_F_T], f[_F_T + 1], f[_F_T + 2] = v0, v1, v2
+                _default_normal(f, _F_T, _F_N)
+                f[_F_NV], f[_F_NV + 1], f[_F_NV + 2] = f[_F_N], f[_F_N + 1], f[_F_N + 2]
+                f[_F_FT], f[_F_FT + 1], f[_F_FT + 2] = v0, v1, v2
+                f[_F_FN], f[_F_FN + 1], f[_F_FN + 2] = f[_F_N], f[_F_N + 1], f[_F_N + 2]
+                n0, n1, n2 = f[_F_N], f[_F_N + 1], f[_F_N + 2]
+                f[_F_FB] = v1 * n2 - v2 * n1
+                f[_F_FB + 1] = v2 * n0 - v0 * n2
+                f[_F_FB + 2] = v0 * n1 - v1 * n0
+                if want_frames:
+                    for k in range(9):
+                        frames[n_fr, k] = f[_F_FT + k]
+                    n_fr += 1
+                continue
+            if adaptive:
+                ct = v0 * f[_F_FT] + v1 * f[_F_FT + 1] + v2 * f[_F_FT + 2]
+                cn = v0 * f[_F_FN] + v1 * f[_F_FN + 1] + v2 * f[_F_FN + 2]
+                cb = v0 * f[_F_FB] + v1 * f[_F_FB + 1] + v2 * f[_F_FB + 2]
+                if ct < cos_a:
+                    t0, t1, t2 = f[_F_FT], f[_F_FT + 1], f[_F_FT + 2]
+                    a0, a1, a2 = t1 * v2 - t2 * v1, t2 * v0 - t0 * v2, t0 * v1 - t1 * v0
+                    la = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+                    if la > _PARALLEL:
+                        n0, n1, n2 = a0 / la, a1 / la, a2 / la
+                    else:  # exact reversal: keep the normal, orthogonal to the new tangent
+                        n0, n1, n2 = f[_F_FN], f[_F_FN + 1], f[_F_FN + 2]
+                        dd = n0 * v0 + n1 * v1 + n2 * v2
+                        w0, w1, w2 = n0 - dd * v0, n1 - dd * v1, n2 - dd * v2
+                        lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                        n0, n1, n2 = w0 / lw, w1 / lw, w2 / lw
+                    f[_F_FT], f[_F_FT + 1], f[_F_FT + 2] = v0, v1, v2
+                    f[_F_FN], f[_F_FN + 1], f[_F_FN + 2] = n0, n1, n2
+                    f[_F_FB] = v1 * n2 - v2 * n1
+                    f[_F_FB + 1] = v2 * n0 - v0 * n2
+                    f[_F_FB + 2] = v0 * n1 - v1 * n0
+            else:
+                p0, p1, p2 = f[_F_T], f[_F_T + 1], f[_F_T + 2]
+                r0, r1, r2 = p1 * v2 - p2 * v1, p2 * v0 - p0 * v2, p0 * v1 - p1 * v0
+                rl = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                if rl > _PARALLEL:
+                    f[_F_NV], f[_F_NV + 1], f[_F_NV + 2] = r0 / rl, r1 / rl, r2 / rl
+                m0, m1, m2 = f[_F_NV], f[_F_NV + 1], f[_F_NV + 2]
+                dd = m0 * v0 + m1 * v1 + m2 * v2
+                w0, w1, w2 = m0 - dd * v0, m1 - dd * v1, m2 - dd * v2
+                lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                n0, n1, n2 = w0 / lw, w1 / lw, w2 / lw
+                q0, q1, q2 = f[_F_N], f[_F_N + 1], f[_F_N + 2]
+                ct = v0 * p0 + v1 * p1 + v2 * p2
+                cn = v0 * q0 + v1 * q1 + v2 * q2
+                cb = v0 * (p1 * q2 - p2 * q1) + v1 * (p2 * q0 - p0 * q2) + v2 * (p0 * q1 - p1 * q0)
+                f[_F_N], f[_F_N + 1], f[_F_N + 2] = n0, n1, n2
+                if want_frames:
+                    frames[n_fr, 0], frames[n_fr, 1], frames[n_fr, 2] = v0, v1, v2
+                    frames[n_fr, 3], frames[n_fr, 4], frames[n_fr, 5] = n0, n1, n2
+                    frames[n_fr, 6] = v1 * n2 - v2 * n1
+                    frames[n_fr, 7] = v2 * n0 - v0 * n2
+                    frames[n_fr, 8] = v0 * n1 - v1 * n0
+                    n_fr += 1
+            f[_F_T], f[_F_T + 1], f[_F_T + 2] = v0, v1, v2
+            best = -math.inf
+            arg = 0
+            for k in range(n_dirs):
+                o = _F_DIRS + 3 * k
+                score = ct * f[o] + cn * f[o + 1] + cb * f[o + 2]
+                if score > best:
+                    best = score
+                    arg = k
+            out[0, n_out] = arg + 1
+            out[1, n_out] = first + i - 1
+            n_out += 1
+            tbuf[n_out] = tv
+        st[_I_NEXT_J] = j
+        f[_F_X], f[_F_X + 1], f[_F_X + 2] = b0, b1, b2
+        f[_F_S] = s1
+    st[_I_N_IN] += i
+    st[_I_USED] = i
+    st[_I_FRAMES] = n_fr
+    return n_out
+
+_INTS = (int, np.int64, np.int32)
+_FLOATS = (float, np.float64)
+_F64 = np.dtype(np.float64)
+_I64 = np.dtype(np.int64)
+_NO_FRAMES = np.empty((0, 9))
+
+
 def _frozen_empty(dtype) -> Grammar:
     g = Grammar(np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, dtype))
     for a in g:
@@ -93,47 +283,18 @@ def _frozen_empty(dtype) -> Grammar:
     return g
 
 
-_SCALARS = (int, float, np.int64, np.float64, np.int32)
-_INTS = (int, np.int64, np.int32)
-_EMPTY_INT = _frozen_empty(np.int64)
-_EMPTY_FLOAT = _frozen_empty(np.float64)
-
-
-def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [
-            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-        ],
-        axis=1,
-    )
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
-
-
-def _orthonormal(n: np.ndarray, t: np.ndarray) -> np.ndarray:
-    v = n - _dot(n, t)[:, None] * t
-    return v / _norm(v)[:, None]
-
-
-def _default_normal(t: np.ndarray) -> np.ndarray:
-    """The world axis least aligned with unit vector ``t``, made orthogonal to it. Shape (3,)."""
-    axis = np.zeros((1, 3))
-    axis[0, int(np.argmin(np.abs(t)))] = 1.0
-    return _orthonormal(axis, t[None, :])[0]
+_EMPTY = {_I64: _frozen_empty(np.int64), _F64: _frozen_empty(np.float64)}
 
 
 class _Encoder:
-    """Shared state machine: cleaning, arc-length resampling, tangents. Subclasses choose the frame."""
+    """Shared state machine: cleaning, arc-length resampling, tangents. Subclasses choose the frame.
+
+    The state lives in two small arrays that the compiled kernel updates in place, so a push of
+    n samples is one kernel call whatever n is.
+    """
 
     name = ""
+    _adaptive = False
 
     def __init__(self, base: int = 19, step: float = DEFAULT_STEP, max_jump: float = DEFAULT_MAX_JUMP):
         self.base = base
@@ -142,198 +303,117 @@ class _Encoder:
         p = p_from_size(int(base))
         if not (step > 0 and math.isfinite(step)):
             raise EncodingError(f"step must be a positive number of metres, not {step!r}")
-        if not (max_jump > 0):
-            raise EncodingError(f"max_jump must be positive (metres per sample), not {max_jump!r}")
+        if not (max_jump > 0 and math.isfinite(max_jump)):
+            raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
         self._p = p
-        self._dirs = np.ascontiguousarray(dcc_base(p)[1:].T)  # (3, K-1)
+        dirs = dcc_base(p)[1:]
+        self._params = np.concatenate([[step, max_jump, math.cos(_alpha(p))], dirs.ravel()])
+        # most symbols one sample can complete: its chord is at most max_jump (longer ones are bridged)
+        self._room = int(max_jump // step) + 2
+        self._n_dirs = dirs.shape[0]
+        self._frames: list[np.ndarray] | None = None
+        self._t1 = {_I64: np.empty(1, np.int64), _F64: np.empty(1, np.float64)}  # one-sample inputs
+        self._x1 = np.empty((1, 3))
         self._reset()
 
     def _reset(self) -> None:
         self.run_stats: dict[str, int] = {}
-        self.stats = {"samples": 0, "accepted": 0, "nonfinite": 0, "backwards": 0, "jumps": 0}
-        self._n_in = 0
-        self._t_last: float | None = None
-        self._raw_last: np.ndarray | None = None  # last accepted raw position
-        self._offset = np.zeros(3)  # added to raw positions to bridge jumps
-        self._x_last: np.ndarray | None = None  # last accepted bridged position
-        self._s_last = 0.0  # arc length at the last accepted sample, metres
-        self._next_j = 1  # next resample target is next_j * step
-        self._p_last: np.ndarray | None = None  # last resampled point
-        self._t_prev: np.ndarray | None = None  # tangent of the last step
-        self._reset_frame()
+        self._f = np.concatenate([np.zeros(_F_STEP), self._params])
+        self._st = np.zeros(_I_SIZE, np.int64)
+        self._st[_I_NEXT_J] = 1  # next resample target is next_j * step
+        self._st[_I_ADAPTIVE] = self._adaptive
+        self._st[_I_ROOM] = self._room
+        self._st[_I_N_DIRS] = self._n_dirs
+        self._tbuf = np.zeros(65, np.int64)  # [last accepted time, times of the symbols out]
+        self._out = np.zeros((2, 64), np.int64)  # symbols, sample indices
 
-    def _reset_frame(self) -> None:
-        raise NotImplementedError
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters of this run: samples given, accepted, dropped (non-finite, backwards), jumps bridged."""
+        return dict(zip(_STAT_NAMES, self._st[: len(_STAT_NAMES)].tolist(), strict=True))
 
     # -- public API -------------------------------------------------------------------------
     def push(self, t, xyz) -> Grammar:
         """Feed one sample (``t`` scalar, ``xyz`` shape (3,)) or a chunk (shapes (n,), (n, 3)).
 
         Returns the symbols completed by this input. Positions in metres; ``t`` in any monotonic
-        unit (int ns in pagstream streams).
+        unit (int ns in pagstream streams). Times come back as int64 or float64.
         """
         if (
-            self._x_last is not None
-            and type(t) in _SCALARS
-            and (type(xyz) in (tuple, list) or (type(xyz) is np.ndarray and xyz.shape == (3,)))
-            and len(xyz) == 3
+            type(xyz) is np.ndarray
+            and type(t) is np.ndarray
+            and xyz.ndim == 2
+            and t.ndim == 1
+            and xyz.dtype == _F64
+            and t.dtype in self._t1
+            and xyz.flags.c_contiguous
         ):
-            out = self._push_one(t, xyz)
-            if out is not None:
-                return out
-        xyz = np.asarray(xyz, dtype=float)
-        t = np.asarray(t)
-        if xyz.ndim == 1:
-            xyz = xyz[None, :]
-            t = t.reshape(1)
-        if xyz.ndim != 2 or xyz.shape[1] != 3 or t.shape != (xyz.shape[0],):
-            raise EncodingError(f"push expects t (n,) and xyz (n, 3); got {t.shape} and {xyz.shape}")
-        n = xyz.shape[0]
-        first = self._n_in
-        self._n_in += n
-        self.stats["samples"] += n
-        if n == 0:
-            return Grammar.empty(t.dtype)
-        idx = np.arange(first, first + n, dtype=np.int64)
-
-        finite = np.isfinite(xyz).all(axis=1)
-        if np.issubdtype(t.dtype, np.floating):
-            finite &= np.isfinite(t)
-        self.stats["nonfinite"] += int(n - finite.sum())
-        xyz, t, idx = xyz[finite], t[finite], idx[finite]
-        if xyz.shape[0] == 0:
-            return Grammar.empty(t.dtype)
-
-        # strictly increasing time, against the running maximum of what came before
-        tk = t.astype(np.int64) if np.issubdtype(t.dtype, np.integer) else t.astype(float)
-        floor = (np.iinfo(np.int64).min if tk.dtype == np.int64 else -np.inf) if self._t_last is None else self._t_last
-        prev = np.maximum.accumulate(np.concatenate([np.array([floor], dtype=tk.dtype), tk]))
-        forward = tk > prev[:-1]
-        self.stats["backwards"] += int((~forward).sum())
-        xyz, t, idx = xyz[forward], t[forward], idx[forward]
-        if xyz.shape[0] == 0:
-            return Grammar.empty(t.dtype)
-        self._t_last = tk[forward][-1]
-        self.stats["accepted"] += int(xyz.shape[0])
-
-        # bridge jumps: shift later samples so the jump adds no path
-        raw_prev = np.concatenate([xyz[:1] if self._raw_last is None else self._raw_last[None, :], xyz[:-1]])
-        raw_d = xyz - raw_prev
-        jump = _norm(raw_d) > self.max_jump
-        self._raw_last = xyz[-1].copy()
-        if jump.any():
-            self.stats["jumps"] += int(jump.sum())
-            shift = np.where(jump[:, None], -raw_d, 0.0)
-            offs = np.cumsum(np.concatenate([self._offset[None, :], shift]), axis=0)[1:]
-            self._offset = offs[-1].copy()
-            x = xyz + offs
+            return self._run(t, xyz)
+        kind = type(t)
+        if kind in _INTS or kind in _FLOATS:
+            ts = self._t1[_I64 if kind in _INTS else _F64]
+            ts[0] = t
+            x1 = self._x1
+            try:
+                if len(xyz) != 3:
+                    raise ValueError
+                x1[0] = xyz
+            except (TypeError, ValueError):
+                raise EncodingError(f"push expects t (n,) and xyz (n, 3); got () and {np.shape(xyz)}") from None
+            return self._run(ts, x1)
+        ts = np.asarray(t)
+        xyz = np.asarray(xyz, dtype=np.float64)
+        if xyz.ndim == 1 and ts.ndim == 0:
+            xyz, ts = xyz.reshape(1, -1), ts.reshape(1)
+        if xyz.ndim != 2 or xyz.shape[1] != 3 or ts.shape != (xyz.shape[0],):
+            raise EncodingError(f"push expects t (n,) and xyz (n, 3); got {ts.shape} and {xyz.shape}")
+        if ts.dtype.kind in "iub":
+            ts = ts.astype(np.int64, copy=False)
+        elif ts.dtype.kind == "f":
+            ts = ts.astype(np.float64, copy=False)
         else:
-            x = xyz + self._offset
+            raise EncodingError(f"push expects numeric times, not {ts.dtype}")
+        return self._run(ts, np.ascontiguousarray(xyz))
 
-        if self._x_last is None:
-            self._x_last = x[0].copy()
-            self._p_last = x[0].copy()
-            x, t, idx = x[1:], t[1:], idx[1:]
-            if x.shape[0] == 0:
-                return Grammar.empty(t.dtype)
-
-        # arc-length resampling every `step` metres
-        xc = np.concatenate([self._x_last[None, :], x])
-        seg = xc[1:] - xc[:-1]
-        s = np.cumsum(np.concatenate([[self._s_last], _norm(seg)]))
-        s_end = float(s[-1])
-        self._x_last = x[-1].copy()
-        self._s_last = s_end
-        j_hi = int(s_end // self.step)
-        while (j_hi + 1) * self.step <= s_end:
-            j_hi += 1
-        while j_hi >= self._next_j and j_hi * self.step > s_end:
-            j_hi -= 1
-        if j_hi < self._next_j:
-            return Grammar.empty(t.dtype)
-        sigma = np.arange(self._next_j, j_hi + 1, dtype=float) * self.step
-        self._next_j = j_hi + 1
-        k = np.searchsorted(s, sigma, side="left")
-        frac = (sigma - s[k - 1]) / (s[k] - s[k - 1])
-        pts = xc[k - 1] + frac[:, None] * seg[k - 1]
-        done_idx, done_t = idx[k - 1], t[k - 1]
-
-        chords = pts - np.concatenate([self._p_last[None, :], pts[:-1]])
-        self._p_last = pts[-1].copy()
-        length = _norm(chords)
-        ok = length > _MIN_CHORD
-        if not ok.all():
-            chords, length, done_idx, done_t = chords[ok], length[ok], done_idx[ok], done_t[ok]
-            if chords.shape[0] == 0:
-                return Grammar.empty(t.dtype)
-        tangents = chords / length[:, None]
-
-        if self._t_prev is None:
-            self._start_frame(tangents[0])
-            self._t_prev = tangents[0].copy()
-            tangents, done_idx, done_t = tangents[1:], done_idx[1:], done_t[1:]
-            if tangents.shape[0] == 0:
-                return Grammar.empty(t.dtype)
-        coords = self._coordinates(tangents)
-        self._t_prev = tangents[-1].copy()
-        scores = coords[:, 0:1] * self._dirs[0] + coords[:, 1:2] * self._dirs[1] + coords[:, 2:3] * self._dirs[2]
-        symbol = np.argmax(scores, axis=1).astype(np.int64) + 1
-        return Grammar(symbol, done_idx, done_t)
-
-    def _push_one(self, t, xyz) -> Grammar | None:
-        """One sample that completes no unit step, in plain floats; None when the general path is needed.
-
-        The float operations and their order are those of the vectorised path, so results are
-        bit-for-bit the same (the streaming = batch property test covers both)."""
-        x, y, z = float(xyz[0]), float(xyz[1]), float(xyz[2])
-        integer = type(t) in _INTS
-        tk = t
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or (not integer and not math.isfinite(tk)):
-            self._n_in += 1
-            self.stats["samples"] += 1
-            self.stats["nonfinite"] += 1
-            return _EMPTY_INT if integer else _EMPTY_FLOAT
-        if self._t_last is not None and not tk > self._t_last:
-            self._n_in += 1
-            self.stats["samples"] += 1
-            self.stats["backwards"] += 1
-            return _EMPTY_INT if integer else _EMPTY_FLOAT
-        r = self._raw_last
-        dx, dy, dz = x - r[0], y - r[1], z - r[2]
-        if math.sqrt(dx * dx + dy * dy + dz * dz) > self.max_jump:
-            return None
-        o, p = self._offset, self._x_last
-        bx, by, bz = x + o[0], y + o[1], z + o[2]
-        ex, ey, ez = bx - p[0], by - p[1], bz - p[2]
-        s_new = self._s_last + math.sqrt(ex * ex + ey * ey + ez * ez)
-        if self._next_j * self.step <= s_new:
-            return None
-        self._n_in += 1
-        self.stats["samples"] += 1
-        self.stats["accepted"] += 1
-        self._t_last = tk
-        r[0], r[1], r[2] = x, y, z
-        p[0], p[1], p[2] = bx, by, bz
-        self._s_last = s_new
-        return _EMPTY_INT if integer else _EMPTY_FLOAT
+    def _run(self, ts: np.ndarray, xyz: np.ndarray) -> Grammar:
+        tbuf, out = self._tbuf, self._out
+        if tbuf.dtype != ts.dtype:
+            self._tbuf = tbuf = tbuf.astype(ts.dtype)  # the last time carries over, converted
+        n = xyz.shape[0]
+        need = min(n * self._room, n // 4 + self._room) + 1
+        if out.shape[1] < need:
+            self._out = out = np.empty((2, need), np.int64)
+            self._tbuf = tbuf = np.concatenate([tbuf[:1], np.empty(need, ts.dtype)])
+        st = self._st
+        parts: list[Grammar] = []
+        while True:
+            frames = _NO_FRAMES if self._frames is None else np.empty((out.shape[1] + 1, 9))
+            n_out = _encode_kernel(ts, xyz, self._f, st, tbuf, out, frames)
+            if n_out < 0:
+                raise EncodingError(f"push expects t (n,) and xyz (n, 3); got {ts.shape} and {xyz.shape}")
+            if self._frames is not None and st[_I_FRAMES]:
+                self._frames.append(frames[: st[_I_FRAMES]].copy())
+            used = st[_I_USED]
+            if used == n and not parts:
+                if n_out == 0:
+                    return _EMPTY[ts.dtype]
+                return Grammar(out[0, :n_out].copy(), out[1, :n_out].copy(), tbuf[1 : n_out + 1].copy())
+            parts.append(Grammar(out[0, :n_out].copy(), out[1, :n_out].copy(), tbuf[1 : n_out + 1].copy()))
+            if used == n:
+                return Grammar.concat(parts)
+            ts, xyz, n = ts[used:], xyz[used:], n - used
+            self._out = out = np.empty((2, 2 * out.shape[1]), np.int64)
+            self._tbuf = tbuf = np.concatenate([tbuf[:1], np.empty(out.shape[1], ts.dtype)])
 
     def flush(self) -> Grammar:
         """End the run: a last partial step is not a symbol, so nothing is returned.
 
         The state is reset for the next run; the finished run's counters stay in ``run_stats``.
         """
-        finished = dict(self.stats)
+        finished = self.stats
         self._reset()
         self.run_stats = finished
         return Grammar.empty()
-
-    # -- frame policies ---------------------------------------------------------------------
-    def _start_frame(self, t0: np.ndarray) -> None:
-        raise NotImplementedError
-
-    def _coordinates(self, tangents: np.ndarray) -> np.ndarray:
-        """Coordinates (t, n, b) of each tangent in its reference frame, shape (m, 3)."""
-        raise NotImplementedError
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(base={self.base}, step={self.step}, max_jump={self.max_jump})"
@@ -351,38 +431,7 @@ class FfEncoder(_Encoder):
     """
 
     name = "FF"
-
-    def _reset_frame(self) -> None:
-        self._frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = getattr(self, "_frames", None)
-        self._n_prev: np.ndarray | None = None  # normal of the last step's frame
-        self._n_valid: np.ndarray | None = None  # last defined (cross-product) normal
-
-    def _start_frame(self, t0: np.ndarray) -> None:
-        self._n_prev = _default_normal(t0)
-        self._n_valid = self._n_prev.copy()
-        if self._frames is not None:
-            self._frames.append((t0[None, :], self._n_prev[None, :], _cross(t0[None, :], self._n_prev[None, :])))
-
-    def _coordinates(self, tangents: np.ndarray) -> np.ndarray:
-        m = tangents.shape[0]
-        prev_t = np.concatenate([self._t_prev[None, :], tangents[:-1]])
-        raw = _cross(prev_t, tangents)
-        rl = _norm(raw)
-        valid = rl > _PARALLEL
-        cand = np.where(valid[:, None], raw / np.where(valid, rl, 1.0)[:, None], 0.0)
-        # forward-fill the last defined normal
-        pos = np.where(valid, np.arange(m), -1)
-        last = np.maximum.accumulate(pos)
-        filled = np.where((last >= 0)[:, None], cand[np.maximum(last, 0)], self._n_valid[None, :])
-        normals = _orthonormal(filled, tangents)
-        if valid.any():
-            self._n_valid = cand[np.flatnonzero(valid)[-1]].copy()
-        prev_n = np.concatenate([self._n_prev[None, :], normals[:-1]])
-        prev_b = _cross(prev_t, prev_n)
-        self._n_prev = normals[-1].copy()
-        if self._frames is not None:
-            self._frames.append((tangents, normals, _cross(tangents, normals)))
-        return np.stack([_dot(tangents, prev_t), _dot(tangents, prev_n), _dot(tangents, prev_b)], axis=1)
+    _adaptive = False
 
 
 class AffEncoder(_Encoder):
@@ -399,44 +448,7 @@ class AffEncoder(_Encoder):
     """
 
     name = "AFF"
-
-    def _reset_frame(self) -> None:
-        self._frame: list[list[float]] | None = None  # held (t, n, b) as Python floats
-
-    def _start_frame(self, t0: np.ndarray) -> None:
-        n0 = _default_normal(t0)
-        t = [float(v) for v in t0]
-        n = [float(v) for v in n0]
-        self._frame = [t, n, _pcross(t, n)]
-
-    def _coordinates(self, tangents: np.ndarray) -> np.ndarray:
-        cos_a = math.cos(_alpha(self._p))
-        ft, fn, fb = self._frame
-        out = np.empty((tangents.shape[0], 3))
-        rows = tangents.tolist()
-        for i, v in enumerate(rows):
-            ct = v[0] * ft[0] + v[1] * ft[1] + v[2] * ft[2]
-            out[i, 0] = ct
-            out[i, 1] = v[0] * fn[0] + v[1] * fn[1] + v[2] * fn[2]
-            out[i, 2] = v[0] * fb[0] + v[1] * fb[1] + v[2] * fb[2]
-            if ct < cos_a:
-                ax = _pcross(ft, v)
-                la = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
-                if la > _PARALLEL:
-                    fn = [ax[0] / la, ax[1] / la, ax[2] / la]
-                else:  # exact reversal: keep the normal, orthogonal to the new tangent
-                    d = fn[0] * v[0] + fn[1] * v[1] + fn[2] * v[2]
-                    w = [fn[0] - d * v[0], fn[1] - d * v[1], fn[2] - d * v[2]]
-                    lw = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-                    fn = [w[0] / lw, w[1] / lw, w[2] / lw]
-                ft = list(v)
-                fb = _pcross(ft, fn)
-        self._frame = [ft, fn, fb]
-        return out
-
-
-def _pcross(a: list[float], b: list[float]) -> list[float]:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    _adaptive = True
 
 
 _ENCODERS = {"ff": FfEncoder, "aff": AffEncoder}
@@ -475,6 +487,13 @@ def encode(
     return Grammar.concat([enc.push(times, xyz), enc.flush()])
 
 
+def load_kernels() -> None:
+    """Load the compiled kernel now rather than on the first sample (from numba's cache this takes
+    a few tenths of a second; the first compile on a new install a few seconds)."""
+    for t in (np.zeros(2, np.int64), np.zeros(2)):
+        FfEncoder().push(t, np.zeros((2, 3)))
+
+
 def frenet_frames(xyz, step: float = DEFAULT_STEP, *, max_jump: float = DEFAULT_MAX_JUMP):
     """Discrete Frenet frames of a curve (metres) resampled every ``step`` metres of arc length.
 
@@ -485,8 +504,5 @@ def frenet_frames(xyz, step: float = DEFAULT_STEP, *, max_jump: float = DEFAULT_
     enc = FfEncoder(base=19, step=step, max_jump=max_jump)
     enc._frames = []
     enc.push(np.arange(xyz.shape[0], dtype=np.int64), xyz)
-    parts = enc._frames
-    if not parts:
-        empty = np.empty((0, 3))
-        return empty, empty, empty
-    return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
+    frames = np.concatenate(enc._frames) if enc._frames else np.empty((0, 9))
+    return frames[:, 0:3], frames[:, 3:6], frames[:, 6:9]

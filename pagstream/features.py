@@ -21,6 +21,7 @@ __all__ = [
     "SymbolAligner",
     "NgramHistogram",
     "PhaseHistogram",
+    "PhaseCounts",
     "EditDistanceClassifier",
     "edit_distances",
 ]
@@ -201,6 +202,54 @@ class PhaseHistogram(TransformerMixin, BaseEstimator):
             np.add.at(counts, (phase, s), 1.0)
             counts /= np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
             out[i, self.n_extra :] = counts.ravel()
+        return out
+
+
+class PhaseCounts:
+    """``PhaseHistogram`` of a growing grammar, updated in O(n_phases) per symbol.
+
+    The online outcome score needs the phase profile of the whole prefix after every few symbols;
+    recomputing it costs O(length), which grows without bound on a long run. When the grammar
+    grows by one symbol, every phase boundary moves forward by at most a few symbols, so only the
+    symbols crossing a boundary change phase. ``profile()`` equals
+    ``PhaseHistogram(n_phases, n_symbols).fit_transform(pad_grammars([prefix]))[0]`` exactly.
+    """
+
+    def __init__(self, n_phases: int = 8, n_symbols: int = 19):
+        self.n_phases = n_phases
+        self.n_symbols = n_symbols
+        self._reset()
+
+    def _reset(self) -> None:
+        self._symbols: list[int] = []
+        self._counts = np.zeros((self.n_phases, self.n_symbols))
+        self._starts = [0] * (self.n_phases + 1)  # first index of each phase, then the length
+
+    def push(self, symbol: int) -> None:
+        """Add one symbol; symbols outside ``1..n_symbols-1`` are ignored, as in ``PhaseHistogram``."""
+        if not 0 < symbol < self.n_symbols:
+            return
+        syms, counts, starts, P = self._symbols, self._counts, self._starts, self.n_phases
+        syms.append(symbol)
+        n = len(syms)
+        counts[P - 1, symbol] += 1.0
+        starts[P] = n
+        for p in range(P - 1, 0, -1):  # symbol i is in phase p iff p*n <= i*P < (p+1)*n
+            new = -((-p * n) // P)
+            for i in range(starts[p], new):
+                counts[p, syms[i]] -= 1.0
+                counts[p - 1, syms[i]] += 1.0
+            starts[p] = new
+
+    def profile(self) -> np.ndarray:
+        """Symbol frequencies per phase, flattened: shape (n_phases * n_symbols,)."""
+        c = self._counts
+        return (c / np.maximum(c.sum(axis=1, keepdims=True), 1.0)).ravel()
+
+    def flush(self) -> np.ndarray:
+        """The final profile; the state is reset for the next grammar."""
+        out = self.profile()
+        self._reset()
         return out
 
 

@@ -12,6 +12,9 @@ import math
 import re
 from typing import Any, NamedTuple
 
+import numpy as np
+import orjson
+
 from .errors import DecodeError
 
 __all__ = [
@@ -24,6 +27,7 @@ __all__ = [
     "stamp",
     "ns_from_stamp",
     "pose_payload",
+    "pose_batch_payload",
     "transition_payload",
     "wrench_payload",
     "outcome_payload",
@@ -31,6 +35,7 @@ __all__ = [
     "annotation_payload",
     "log_payload",
     "parse_pose",
+    "parse_pose_batch",
     "parse_transition",
     "parse_wrench",
     "parse_outcome",
@@ -49,6 +54,7 @@ ROBOT_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 # stream name -> schema name
 STREAMS = {
     "pose": "foxglove.PoseInFrame",
+    "poses": "pag.PoseBatch",
     "transition": "pag.Transition",
     "wrench": "pag.Wrench",
     "outcome": "pag.Outcome",
@@ -56,7 +62,8 @@ STREAMS = {
     "annotation": "pag.Annotation",
     "log": "foxglove.Log",
 }
-INPUT_STREAMS = ("pose", "transition", "wrench", "outcome")  # what robots publish
+INPUT_STREAMS = ("pose", "poses", "transition", "wrench", "outcome")  # what robots publish
+MAX_BATCH = 10_000  # poses in one pag.PoseBatch message
 OUTPUT_STREAMS = ("grammar", "annotation", "log")  # what the analyzer publishes
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4}
 
@@ -87,6 +94,19 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 },
             },
         },
+    },
+    "pag.PoseBatch": {
+        "title": "pag.PoseBatch",
+        "description": "Consecutive poses of one robot in one message: the fields of that many PoseInFrame "
+        "messages, as arrays (positions in m, orientations as unit quaternions x, y, z, w)",
+        "type": "object",
+        "properties": {
+            "frame_id": _STR,
+            "timestamps": {"type": "array", "items": _TIME},
+            "positions": {"type": "array", "items": {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}},
+            "orientations": {"type": "array", "items": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}},
+        },
+        "required": ["timestamps", "positions"],
     },
     "pag.Transition": {
         "title": "pag.Transition",
@@ -180,12 +200,18 @@ def dumps(payload: dict[str, Any]) -> bytes:
 
 
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
-    """A JSON object from bytes; DecodeError for anything else."""
+    """A JSON object from bytes; DecodeError for anything else.
+
+    ``NaN``/``Infinity`` tokens (not JSON, but what some robot code writes) are accepted, so a
+    non-finite coordinate reaches the encoder, which drops and counts it."""
     try:
-        obj = json.loads(bytes(data) if not isinstance(data, str) else data)
-    except (ValueError, UnicodeDecodeError) as err:
-        raise DecodeError(f"not JSON: {err}") from err
-    if not isinstance(obj, dict):
+        obj = orjson.loads(data)
+    except orjson.JSONDecodeError:
+        try:
+            obj = json.loads(bytes(data) if not isinstance(data, str) else data)
+        except (ValueError, UnicodeDecodeError) as err:
+            raise DecodeError(f"not JSON: {err}") from err
+    if type(obj) is not dict:
         raise DecodeError(f"expected a JSON object, got {type(obj).__name__}")
     return obj
 
@@ -222,6 +248,19 @@ def pose_payload(t_ns: int, xyz, quat=(0.0, 0.0, 0.0, 1.0), frame_id: str = "wor
         "frame_id": frame_id,
         "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
     }
+
+
+def pose_batch_payload(t_ns, xyz, quat=None, frame_id: str = "world") -> dict[str, Any]:
+    """``pag.PoseBatch``: consecutive poses of one robot (times int ns (n,), positions m (n, 3),
+    optional quaternions (n, 4)) in one message, for links where one message per pose costs too much."""
+    out: dict[str, Any] = {
+        "frame_id": frame_id,
+        "timestamps": [stamp(t) for t in np.asarray(t_ns).tolist()],
+        "positions": np.asarray(xyz, dtype=float).tolist(),
+    }
+    if quat is not None:
+        out["orientations"] = np.asarray(quat, dtype=float).tolist()
+    return out
 
 
 def transition_payload(t_ns: int, behavior: str) -> dict[str, Any]:
@@ -264,6 +303,22 @@ class Pose(NamedTuple):
     xyz: tuple[float, float, float]
     quat: tuple[float, float, float, float]
     frame_id: str
+
+
+class PoseBatch(NamedTuple):
+    """Consecutive poses: times (int ns, shape (n,)), positions (m, (n, 3)), quaternions ((n, 4))."""
+
+    t_ns: np.ndarray
+    xyz: np.ndarray
+    quat: np.ndarray
+    frame_id: str
+
+    def poses(self) -> list[Pose]:
+        """The batch as single poses."""
+        return [
+            Pose(int(t), tuple(p), tuple(q), self.frame_id)  # type: ignore[arg-type]
+            for t, p, q in zip(self.t_ns.tolist(), self.xyz.tolist(), self.quat.tolist(), strict=True)
+        ]
 
 
 class Transition(NamedTuple):
@@ -318,6 +373,28 @@ def log_payload(t_ns: int, message: str, level: str = "INFO", name: str = "pagst
 def parse_pose(data: Any) -> Pose:
     """A pose from a payload. Non-finite coordinates are kept (the encoder drops and counts them)."""
     d = _obj(data)
+    try:  # the well-formed case in one pass; anything unusual takes the checks below
+        ts, pose, frame = d["timestamp"], d["pose"], d.get("frame_id", "")
+        sec, nsec = ts["sec"], ts["nsec"]
+        p, q = pose["position"], pose["orientation"]
+        x, y, z, qx, qy, qz, qw = p["x"], p["y"], p["z"], q["x"], q["y"], q["z"], q["w"]
+        if (
+            type(sec) is int
+            and type(nsec) is int
+            and sec >= 0
+            and 0 <= nsec < 1_000_000_000
+            and type(frame) is str
+            and type(x) is float
+            and type(y) is float
+            and type(z) is float
+            and type(qx) is float
+            and type(qy) is float
+            and type(qz) is float
+            and type(qw) is float
+        ):
+            return Pose(sec * 1_000_000_000 + nsec, (x, y, z), (qx, qy, qz, qw), frame)
+    except (KeyError, TypeError):
+        pass
     t = ns_from_stamp(d.get("timestamp"))
     pose = d.get("pose")
     if not isinstance(pose, dict):
@@ -331,6 +408,35 @@ def parse_pose(data: Any) -> Pose:
     return Pose(t, xyz, quat, frame)  # type: ignore[arg-type]
 
 
+def _rows(v: Any, width: int, name: str, n: int) -> np.ndarray:
+    if not isinstance(v, list) or len(v) != n:
+        raise DecodeError(f"{name} must be a list of {n} (one per timestamp)")
+    try:
+        a = np.array(v)
+    except ValueError:
+        a = None
+    if a is None or a.shape != (n, width) or a.dtype.kind not in "if":
+        raise DecodeError(f"{name} must hold lists of {width} numbers")
+    return a.astype(np.float64, copy=False)
+
+
+def parse_pose_batch(data: Any) -> PoseBatch:
+    """A ``pag.PoseBatch``. Non-finite coordinates are kept (the encoder drops and counts them)."""
+    d = _obj(data)
+    stamps = d.get("timestamps")
+    if not isinstance(stamps, list) or not 0 < len(stamps) <= MAX_BATCH:
+        raise DecodeError(f"timestamps must be a list of 1 to {MAX_BATCH} {{sec, nsec}} objects")
+    n = len(stamps)
+    t = np.array([ns_from_stamp(s) for s in stamps], dtype=np.int64)
+    xyz = _rows(d.get("positions"), 3, "positions", n)
+    ori = d.get("orientations")
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if ori is None else _rows(ori, 4, "orientations", n)
+    frame = d.get("frame_id", "")
+    if not isinstance(frame, str):
+        raise DecodeError("frame_id must be a string")
+    return PoseBatch(t, xyz, quat, frame)
+
+
 def parse_transition(data: Any) -> Transition:
     d = _obj(data)
     b = d.get("behavior")
@@ -341,6 +447,25 @@ def parse_transition(data: Any) -> Transition:
 
 def parse_wrench(data: Any) -> Wrench:
     d = _obj(data)
+    try:  # the well-formed case in one pass
+        ts, f, m = d["timestamp"], d["force"], d["torque"]
+        sec, nsec = ts["sec"], ts["nsec"]
+        fx, fy, fz, mx, my, mz = f["x"], f["y"], f["z"], m["x"], m["y"], m["z"]
+        if (
+            type(sec) is int
+            and type(nsec) is int
+            and sec >= 0
+            and 0 <= nsec < 1_000_000_000
+            and type(fx) is float
+            and type(fy) is float
+            and type(fz) is float
+            and type(mx) is float
+            and type(my) is float
+            and type(mz) is float
+        ):
+            return Wrench(sec * 1_000_000_000 + nsec, (fx, fy, fz), (mx, my, mz))
+    except (KeyError, TypeError):
+        pass
     return Wrench(ns_from_stamp(d.get("timestamp")), _vec(d.get("force"), "force"), _vec(d.get("torque"), "torque"))  # type: ignore[arg-type]
 
 
@@ -387,6 +512,7 @@ def parse_annotation(data: Any) -> Annotation:
 
 PARSERS = {
     "pose": parse_pose,
+    "poses": parse_pose_batch,
     "transition": parse_transition,
     "wrench": parse_wrench,
     "outcome": parse_outcome,

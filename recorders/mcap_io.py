@@ -249,6 +249,8 @@ def read_runs(path: str | os.PathLike, ros=None) -> list[Run]:
         try:
             if stream == "pose":
                 poses.setdefault(robot, []).append(msg.parse_pose(m.data))
+            elif stream == "poses":
+                poses.setdefault(robot, []).extend(msg.parse_pose_batch(m.data).poses())
             elif stream == "transition":
                 tr = msg.parse_transition(m.data)
                 trans.setdefault(robot, []).append((tr.t_ns, tr.behavior))

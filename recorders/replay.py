@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import heapq
 import json
 import os
 import struct
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import zenoh
 
@@ -19,15 +17,10 @@ from pagstream.run import fleet_names
 from .mcap_io import iter_messages
 from .zenoh_io import reliable_publisher, wait_matching
 
-__all__ = ["ReplayItem", "fleet_plan", "replay", "send_time_attachment", "attachment_time"]
+__all__ = ["fleet_plan", "batch_poses", "replay_schedule", "replay", "send_time_attachment", "attachment_time"]
 
 
-@dataclass(order=True)
-class ReplayItem:
-    rel_ns: int  # time since the start of its recording
-    order: int
-    key: str = field(compare=False)
-    data: bytes = field(compare=False)
+_MIN_SLEEP = 0.001  # seconds: a shorter sleep overshoots, so messages due sooner are sent at once
 
 
 def send_time_attachment() -> bytes:
@@ -45,8 +38,49 @@ def attachment_time(att) -> int | None:
 
 def _shift(data: bytes, by_ns: int) -> bytes:
     d = json.loads(data)
-    d["timestamp"] = msg.stamp(msg.ns_from_stamp(d["timestamp"]) + by_ns)
+    if "timestamps" in d:
+        d["timestamps"] = [msg.stamp(msg.ns_from_stamp(s) + by_ns) for s in d["timestamps"]]
+    else:
+        d["timestamp"] = msg.stamp(msg.ns_from_stamp(d["timestamp"]) + by_ns)
     return msg.dumps(d)
+
+
+def batch_poses(items: list[tuple[int, str, bytes]], size: int) -> list[tuple[int, str, bytes]]:
+    """One robot's messages with runs of up to ``size`` consecutive poses as ``pag.PoseBatch``
+    messages, each sent at the time of its last pose. Wrench messages that fall inside a batch are
+    sent right after it; a transition or an outcome (or a new frame) ends the batch, so the
+    behaviors and the run's end stay on the right pose."""
+    out: list[tuple[int, str, bytes]] = []
+    poses: list[msg.Pose] = []
+    held: list[bytes] = []
+
+    def close() -> None:
+        if poses:
+            payload = msg.pose_batch_payload(
+                [p.t_ns for p in poses], [p.xyz for p in poses], [p.quat for p in poses], poses[0].frame_id
+            )
+            out.append((last_time, "poses", msg.dumps(payload)))
+            out.extend((last_time, "wrench", d) for d in held)
+            poses.clear()
+            held.clear()
+
+    last_time = 0
+    for log_time, stream, data in items:
+        if stream == "wrench" and poses:
+            held.append(data)
+        elif stream != "pose":
+            close()
+            out.append((log_time, stream, data))
+        else:
+            pose = msg.parse_pose(data)
+            if poses and pose.frame_id != poses[0].frame_id:
+                close()
+            poses.append(pose)
+            last_time = log_time
+            if len(poses) >= size:
+                close()
+    close()
+    return out
 
 
 def fleet_plan(paths: Sequence[str | os.PathLike], rename: str | None = None, ros=None) -> list[tuple[str, str, list]]:
@@ -79,6 +113,27 @@ def fleet_plan(paths: Sequence[str | os.PathLike], rename: str | None = None, ro
     return [(p, n, items) for (p, _, items), n in zip(loaded, names, strict=True)]
 
 
+def replay_schedule(
+    plan: list[tuple[str, str, list]], *, loops: int = 1, batch: int = 1, stagger: float = 0.0
+) -> list[tuple[int, int, str, bytes]]:
+    """What ``replay`` sends, in order: ``(ns since the start, order, key, payload)``.
+
+    ``plan`` is ``fleet_plan``'s. Loop ``k`` shifts timestamps by ``k`` times the recording's span
+    + 1 s; ``batch`` > 1 groups poses (``batch_poses``); robot ``i`` of ``n`` starts
+    ``i / n * stagger`` seconds later."""
+    schedule: list[tuple[int, int, str, bytes]] = []
+    for loop in range(loops):
+        for i, (_, robot, items) in enumerate(plan):
+            t0 = items[0][0] - int(stagger * 1e9 * i / len(plan))
+            span = items[-1][0] - items[0][0] + 1_000_000_000
+            shift = loop * span
+            for log_time, stream, data in batch_poses(items, batch) if batch > 1 else items:
+                payload = _shift(data, shift) if shift else data
+                schedule.append((log_time - t0 + shift, len(schedule), msg.key(robot, stream), payload))
+    schedule.sort()  # (time, order) are unique, so payloads are never compared
+    return schedule
+
+
 def replay(
     session: zenoh.Session,
     paths: Sequence[str | os.PathLike],
@@ -86,6 +141,8 @@ def replay(
     rate: float = 1.0,
     rename: str | None = None,
     loops: int = 1,
+    batch: int = 1,
+    stagger: float = 0.0,
     wait: float = 10.0,
     stop=None,
     ros=None,
@@ -94,29 +151,12 @@ def replay(
 
     ``rate`` scales the recorded timing (2 = twice as fast); 0 sends as fast as the subscribers
     take the messages (reliable, BLOCK). Every publisher first waits up to ``wait`` seconds for a
-    matching subscriber. Loop ``k`` shifts timestamps by ``k`` times the recording's span + 1 s.
+    matching subscriber. ``loops``, ``batch`` (poses per ``pag/<robot>/poses`` message) and
+    ``stagger`` (seconds, so robots sampled on the same clock are not in lockstep) are those of
+    ``replay_schedule``.
     """
-    plan = fleet_plan(paths, rename, ros)
-    heap: list[ReplayItem] = []
-    order = 0
-    offset_ns = 0
-    for loop in range(loops):
-        for _, robot, items in plan:
-            t0 = items[0][0]
-            span = items[-1][0] - t0 + 1_000_000_000
-            for log_time, stream, data in items:
-                shift = loop * span
-                heap.append(
-                    ReplayItem(
-                        offset_ns + (log_time - t0) + shift,
-                        order,
-                        msg.key(robot, stream),
-                        _shift(data, shift) if shift else data,
-                    )
-                )
-                order += 1
-    heapq.heapify(heap)
-    pubs = {key: reliable_publisher(session, key) for key in {it.key for it in heap}}
+    schedule = replay_schedule(fleet_plan(paths, rename, ros), loops=loops, batch=batch, stagger=stagger)
+    pubs = {key: reliable_publisher(session, key) for key in {it[2] for it in schedule}}
     if not wait_matching(list(pubs.values()), wait):
         missing = sorted(k for k, p in pubs.items() if not p.matching_status.matching)
         for p in pubs.values():
@@ -127,16 +167,15 @@ def replay(
     sent: dict[str, int] = {}
     start = time.monotonic()
     try:
-        while heap:
+        for rel_ns, _, key, data in schedule:
             if stop is not None and stop.is_set():
                 break
-            it = heapq.heappop(heap)
             if rate > 0:
-                delay = start + it.rel_ns / 1e9 / rate - time.monotonic()
-                if delay > 0:
+                delay = start + rel_ns / 1e9 / rate - time.monotonic()
+                if delay > _MIN_SLEEP:  # what is due within it goes now: a sleep cannot be shorter
                     time.sleep(delay)
-            pubs[it.key].put(it.data, attachment=send_time_attachment())
-            sent[it.key] = sent.get(it.key, 0) + 1
+            pubs[key].put(data, attachment=send_time_attachment())
+            sent[key] = sent.get(key, 0) + 1
     finally:
         time.sleep(0.3)  # let the last samples leave before the publishers go
         for p in pubs.values():

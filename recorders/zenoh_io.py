@@ -89,50 +89,30 @@ def wait_matching(publishers: list[zenoh.Publisher], timeout: float) -> bool:
     return False
 
 
-class OutputPublisher:
-    """Publishes from its own thread, through a bounded queue, so the caller never waits on zenoh.
+class Publishers:
+    """Reliable publishers declared on first use, one per key.
 
-    A put can wait on a congested link or on a session lock held by the receive thread; if the
-    thread that drains the receive queue made that put itself, both would wait for each other.
-    Here the caller only enqueues; when the queue is full the message is dropped and counted.
+    The analyzer publishes from inside its subscriber callback, which zenoh supports; its
+    subscriber takes remote samples only, so it never waits on its own outputs. With congestion
+    control BLOCK a slow subscriber slows the analyzer down (and, through it, BLOCK publishers
+    upstream) instead of losing messages; zenoh closes a link blocked for longer than
+    ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (5 s by default).
     """
 
-    def __init__(self, session: zenoh.Session, maxsize: int = 100_000, block: bool = True):
-        import queue
-        import threading
-
+    def __init__(self, session: zenoh.Session, block: bool = True):
         self._session = session
-        self._q: queue.Queue = queue.Queue(maxsize)
         self._block = block
         self._pubs: dict[str, zenoh.Publisher] = {}
-        self.dropped = 0
         self.sent = 0
-        self._thread = threading.Thread(target=self._run, name="pagstream-publisher", daemon=True)
-        self._thread.start()
 
-    def publish(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
-        import queue
+    def put(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = reliable_publisher(self._session, key, block=self._block)
+        pub.put(data, attachment=attachment)
+        self.sent += 1
 
-        try:
-            self._q.put_nowait((key, data, attachment))
-        except queue.Full:
-            self.dropped += 1
-
-    def _run(self) -> None:
-        while True:
-            item = self._q.get()
-            if item is None:
-                return
-            key, data, att = item
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = reliable_publisher(self._session, key, block=self._block)
-            pub.put(data, attachment=att)
-            self.sent += 1
-
-    def close(self, timeout: float = 10.0) -> None:
-        """Send what is queued (waiting at most ``timeout`` s), then undeclare the publishers."""
-        self._q.put(None)
-        self._thread.join(timeout)
+    def close(self) -> None:
         for p in self._pubs.values():
             p.undeclare()
+        self._pubs.clear()

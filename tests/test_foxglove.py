@@ -19,13 +19,18 @@ OFFICIAL = {p.stem: json.loads(p.read_text()) for p in FOXGLOVE_SCHEMAS.glob("fo
 def validate_file(path) -> dict[str, int]:
     """Validate every message; returns messages checked per schema name."""
     seen: dict[str, int] = {}
+    validators: dict[int, jsonschema.protocols.Validator] = {}
     with open(path, "rb") as f:
         for schema, channel, m in make_reader(f).iter_messages(log_time_order=False):
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-            embedded = json.loads(schema.data)
-            if schema.name.startswith("foxglove."):
-                assert embedded == OFFICIAL[schema.name], "the file embeds Foxglove's published schema"
-            jsonschema.validate(json.loads(m.data), embedded)
+            if schema.id not in validators:
+                embedded = json.loads(schema.data)
+                if schema.name.startswith("foxglove."):
+                    assert embedded == OFFICIAL[schema.name], "the file embeds Foxglove's published schema"
+                cls = jsonschema.validators.validator_for(embedded)
+                cls.check_schema(embedded)
+                validators[schema.id] = cls(embedded)
+            validators[schema.id].validate(json.loads(m.data))
             seen[schema.name] = seen.get(schema.name, 0) + 1
     return seen
 

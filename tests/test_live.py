@@ -49,6 +49,44 @@ def test_live_analysis_equals_the_offline_one_for_four_robots(tmp_path):
     assert last_json(out)["stats"]["faults"] == {}
 
 
+def test_batched_replay_gives_the_same_analysis_and_recording(tmp_path):
+    from .test_foxglove import validate_file
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    an = start("analyze", "--listen", ep, "--record", str(tmp_path / "live.mcap"), "--idle", "30")
+    try:
+        wait_line(an, "analyzing")
+        args = ["--rate", "0", "--batch", "10", "--stagger", "0.005", "--connect", ep, "--json"]
+        rep = run("replay", *map(str, FOUR), *args)
+        assert rep.returncode == 0, rep.stderr
+        sent = last_json(rep.stdout)["sent"]
+        time.sleep(1.0)
+    finally:
+        code, out, err = finish(an)
+    assert code == 0, err
+    assert "pag/robot-0/poses" in sent and "pag/robot-0/pose" not in sent
+    off = run("analyze", "--mcap", *map(str, FOUR), "--record", str(tmp_path / "off.mcap"))
+    assert off.returncode == 0, off.stderr
+    live, offline = outputs_by_robot(tmp_path / "live.mcap"), outputs_by_robot(tmp_path / "off.mcap")
+    assert sorted(live) == sorted(offline) == ["robot-0", "robot-1", "robot-2", "robot-3"]
+    for robot in live:
+        assert live[robot] == offline[robot], robot
+    stats = last_json(out)["stats"]
+    assert stats["faults"] == {}
+    assert stats["robots"]["robot-0"]["poses"] == read_run(FOUR[0]).t.size
+    # the recording keeps the batches, and reads back as the original poses
+    assert validate_file(tmp_path / "live.mcap")["pag.PoseBatch"] == sum(
+        v for k, v in sent.items() if k.endswith("/poses")
+    )
+    from recorders.mcap_io import read_runs
+
+    back = {r.robot: r for r in read_runs(tmp_path / "live.mcap")}
+    for i, path in enumerate(FOUR):
+        orig = read_run(path)
+        assert np.array_equal(back[f"robot-{i}"].t, orig.t) and np.array_equal(back[f"robot-{i}"].xyz, orig.xyz)
+        assert back[f"robot-{i}"].transitions == orig.transitions
+
+
 def test_twenty_robots_at_full_speed_lose_nothing(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"

@@ -1,0 +1,136 @@
+"""Poses batched per message (``pag/<robot>/poses``, ``pag.PoseBatch``): the same analysis as one
+pose per message, faults included, and replay's schedule (batches, stagger, loops)."""
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+import rerun as rr
+
+from analyzers.live import Analyzer
+from analyzers.model_files import load_models
+from analyzers.rerun_sink import RerunSink
+from pagstream import messages as msg
+from pagstream.errors import DecodeError
+from recorders.mcap_io import read_run
+from recorders.replay import fleet_plan, replay_schedule
+
+from .conftest import RECORDINGS
+from .rrd import ns, rows, store
+
+TWO = [RECORDINGS / "20160930-HIRO_ERROR-06.mcap", RECORDINGS / "XX.mcap"]
+
+
+def test_pose_batch_round_trip_and_schema():
+    run = read_run(TWO[1])
+    payload = msg.pose_batch_payload(run.t[:50], run.xyz[:50], run.quat[:50], run.frame_id)
+    jsonschema.validate(payload, msg.SCHEMAS["pag.PoseBatch"])
+    b = msg.parse_pose_batch(msg.dumps(payload))
+    assert b.t_ns.tolist() == run.t[:50].tolist() and b.frame_id == run.frame_id
+    assert np.array_equal(b.xyz, run.xyz[:50]) and np.array_equal(b.quat, run.quat[:50])
+    assert [p.t_ns for p in b.poses()] == run.t[:50].tolist()
+    assert msg.parse_pose_batch(msg.dumps(msg.pose_batch_payload([5], [[1, 2, 3]]))).quat.tolist() == [[0, 0, 0, 1]]
+
+
+@pytest.mark.parametrize(
+    "payload,needle",
+    [
+        ({"positions": [[0, 0, 0]]}, "timestamps must be a list"),
+        ({"timestamps": [], "positions": []}, "timestamps must be a list of 1 to"),
+        ({"timestamps": [{"sec": 1, "nsec": 0}] * 2, "positions": [[0, 0, 0]]}, "positions must be a list of 2"),
+        ({"timestamps": [{"sec": 1, "nsec": 0}], "positions": [[0, 0]]}, "positions must hold lists of 3 numbers"),
+        ({"timestamps": [{"sec": 1, "nsec": 0}], "positions": [["a", 0, 0]]}, "lists of 3 numbers"),
+        ({"timestamps": [{"sec": -1, "nsec": 0}], "positions": [[0, 0, 0]]}, "timestamp out of range"),
+        ({"timestamps": [{"sec": 1, "nsec": 0}], "positions": [[0, 0, 0]], "orientations": [[0, 0, 1]]}, "orient"),
+    ],
+)
+def test_bad_batches_say_what_is_wrong(payload, needle):
+    with pytest.raises(DecodeError, match=needle):
+        msg.parse_pose_batch(json.dumps(payload).encode())
+
+
+def _poses_with_faults(run):
+    """The run's poses with a NaN pose, a duplicate and a backwards time every ~40 poses."""
+    out = []
+    for i in range(run.t.size):
+        t, p = int(run.t[i]), run.xyz[i]
+        out.append((t, p))
+        if i % 41 == 5:
+            out.append((t, p + 0.05))  # duplicate time
+        if i % 43 == 7:
+            out.append((t - 10_000_000, p + 0.05))  # backwards
+        if i % 47 == 9:
+            out.append((t + 1, np.array([np.nan, 0.0, 0.0])))
+    return out
+
+
+def _analyze(messages, rrd):
+    outs = []
+    rec = rr.RecordingStream("pagstream", recording_id="batches")
+    rec.save(rrd)
+    sink = RerunSink(rec)
+    an = Analyzer(models=load_models(), emit=lambda r, s, d, lt, att: outs.append((r, s, d)), sink=sink)
+    for key, data in messages:
+        an.handle(key, data, 0)
+    an.close()
+    sink.close()
+    return outs, an.stats()
+
+
+def test_batched_messages_give_the_single_pose_analysis_faults_included(tmp_path):
+    runs = [read_run(p) for p in TWO]
+    single, batched = [], []
+    for k, run in enumerate(runs):
+        poses = _poses_with_faults(run)
+        single += [(f"pag/r{k}/pose", json.dumps(msg.pose_payload(t, p)).encode()) for t, p in poses]
+        for lo in range(0, len(poses), 7):
+            chunk = poses[lo : lo + 7]
+            payload = msg.pose_batch_payload([t for t, _ in chunk], [p for _, p in chunk])
+            batched.append((f"pag/r{k}/poses", json.dumps(payload).encode()))  # NaN as the token
+        end = msg.dumps(msg.outcome_payload(int(run.t[-1]), run.outcome))
+        single.append((f"pag/r{k}/outcome", end))
+        batched.append((f"pag/r{k}/outcome", end))
+    a, stats_a = _analyze(single, tmp_path / "single.rrd")
+    b, stats_b = _analyze(batched, tmp_path / "batched.rrd")
+    assert a == b and len(a) > 100
+    assert stats_a == stats_b
+    faults = stats_a["faults"]["r0"]
+    assert faults["nonfinite"] > 10 and faults["duplicate"] > 10 and faults["backwards"] > 10
+    assert stats_a["robots"]["r0"]["poses"] == runs[0].t.size
+    sa, sb = store(tmp_path / "single.rrd"), store(tmp_path / "batched.rrd")
+    for entity in ("/robots/r0/position/x", "/robots/r1/grammar/symbol", "/robots/r1/outcome/score"):
+        ra, rb = rows(sa, entity), rows(sb, entity)
+        assert ra.num_rows > 0 and ns(ra) == ns(rb)
+        assert ra.column("sample").to_pylist() == rb.column("sample").to_pylist()
+
+
+def test_replay_schedule_batches_poses_and_staggers_robots():
+    plan = fleet_plan(TWO)
+    plain = replay_schedule(plan)
+    n_poses = sum(1 for *_, key, _ in plain if key.endswith("/pose"))
+    batched = replay_schedule(plan, batch=16)
+    keys = [key for _, _, key, _ in batched]
+    assert not any(k.endswith("/pose") for k in keys)
+    sizes = [len(json.loads(d)["timestamps"]) for _, _, k, d in batched if k.endswith("/poses")]
+    assert sum(sizes) == n_poses and max(sizes) == 16
+    # every message but the poses is still sent, and a batch ends at a transition
+    assert sorted(k for k in keys if not k.endswith("/poses")) == sorted(
+        k for _, _, k, _ in plain if not k.endswith("/pose")
+    )
+    for robot in ("robot-0", "robot-1"):
+        mine = [(k.rsplit("/", 1)[1], d) for _, _, k, d in batched if f"/{robot}/" in k]
+        for i, (stream, d) in enumerate(mine):
+            if stream == "transition":
+                t_tr = msg.parse_transition(d).t_ns
+                before = [msg.parse_pose_batch(x).t_ns for s, x in mine[:i] if s == "poses"]
+                after = [msg.parse_pose_batch(x).t_ns for s, x in mine[i:] if s == "poses"]
+                assert all(b.max() < t_tr for b in before) and all(a.min() >= t_tr for a in after)
+    # robot 1 of 2 starts half the stagger later; a second loop comes after the first
+    staggered = replay_schedule(plan, stagger=2.0)
+    first = {k.split("/")[1]: t for t, _, k, _ in reversed(staggered)}
+    assert first["robot-0"] == 0 and first["robot-1"] == 1_000_000_000
+    looped = replay_schedule(plan, loops=2)
+    assert len(looped) == 2 * len(plain)
+    r1 = [msg.parse_pose(d).t_ns for _, _, k, d in looped if k == "pag/robot-1/pose"]
+    assert np.all(np.diff(r1) > 0)
