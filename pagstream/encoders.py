@@ -269,6 +269,7 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
     st[_I_FRAMES] = n_fr
     return n_out
 
+
 _INTS = (int, np.int64, np.int32)
 _FLOATS = (float, np.float64)
 _F64 = np.dtype(np.float64)

@@ -183,8 +183,17 @@ def test_faults_are_counted_and_skipped_and_the_analyzer_keeps_serving(tmp_path)
         kinds = list(injected)
         k = 0
         half = good.t.size // 2
+        watch = session()
+        seen_a: list[bytes] = []
+        grammar_a = watch.declare_subscriber("pag/A/grammar", lambda smp: seen_a.append(smp.payload.to_bytes()))
         for i in range(good.t.size):
-            if i == half:  # the publisher vanishes and comes back
+            if i == half:  # the publisher vanishes and comes back, once what it sent is analysed
+                # (zenoh orders samples per session only: a new session's could overtake the old one's)
+                want = int((good.encode().sample < half).sum())
+                deadline = time.monotonic() + 30
+                while len(seen_a) < want and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                time.sleep(0.2)  # and the two faults sent after that pose
                 for p in pubs.values():
                     p.undeclare()
                 s.close()
@@ -225,6 +234,8 @@ def test_faults_are_counted_and_skipped_and_the_analyzer_keeps_serving(tmp_path)
         for p in pubs.values():
             p.undeclare()
         s.close()
+        grammar_a.undeclare()
+        watch.close()
     finally:
         code, out, err = finish(an)
     assert code == 0, err
