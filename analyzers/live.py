@@ -1,6 +1,7 @@
 """``pagstream analyze``: per robot, a streaming encoder and the rolling classifier, live or from MCAP.
 
-Inputs are the design's streams (``pag/<robot>/{pose,transition,wrench,outcome}``); outputs are
+Inputs are the design's streams (``pag/<robot>/{pose,transition,wrench,outcome}``, and
+``pag/<robot>/poses`` for several poses per message); outputs are
 ``pag/<robot>/grammar`` (one message per symbol) and ``pag/<robot>/annotation`` (after every
 symbol, and a final one with ``"final": true`` when the run closes), sent to zenoh, MCAP and/or
 Rerun. A bad message is counted, logged once per robot and kind, and skipped: nothing raises
