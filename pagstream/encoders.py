@@ -306,6 +306,8 @@ class _Encoder:
             raise EncodingError(f"step must be a positive number of metres, not {step!r}")
         if not (max_jump > 0 and math.isfinite(max_jump)):
             raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
+        if max_jump / step > 1e6:
+            raise EncodingError(f"max_jump / step = {max_jump / step:.3g}: more than 10^6 unit steps in one sample")
         self._p = p
         dirs = dcc_base(p)[1:]
         self._params = np.concatenate([[step, max_jump, math.cos(_alpha(p))], dirs.ravel()])
