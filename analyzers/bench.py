@@ -173,6 +173,46 @@ def format_rerun(res: dict[str, Any]) -> str:
     )
 
 
+def bench_rolling(runs: list, quick: bool = False) -> dict[str, Any]:
+    """The rolling classifier (default models) per symbol, against encoding the same runs with the
+    models' encoder: whole runs pushed one symbol at a time, each ended with ``flush``."""
+    from .evaluate import rolling_for
+    from .model_files import load_models
+
+    models = load_models()
+    m = next(iter(models.values()))
+    encoder, base, step = m.encoder.lower(), m.base, m.step
+    sub = runs[: 40 if quick else len(runs)]
+    grammars = [r.encode(encoder, base, step) for r in sub]
+    rc = rolling_for(models)
+
+    def annotate() -> None:
+        for g in grammars:
+            for s, t in zip(g.symbol.tolist(), g.time.tolist(), strict=True):
+                rc.push(s, t)
+            rc.flush()
+
+    t_enc = best_time(lambda: [r.encode(encoder, base, step) for r in sub], 2 if quick else 3, 0.2)
+    t_rc = best_time(annotate, 1, 0.0)
+    n = sum(g.symbol.size for g in grammars)
+    return {
+        "rolling_symbols": n,
+        "rolling_us_per_symbol": t_rc / n * 1e6,
+        "rolling_symbols_per_s": n / t_rc,
+        "rolling_vs_encode": t_rc / t_enc,
+        "rolling_encode_same_runs_s": t_enc,
+    }
+
+
+def format_rolling(res: dict[str, Any]) -> str:
+    return (
+        f"  rolling classifier:      {res['rolling_us_per_symbol']:7.1f} us per symbol"
+        f" ({res['rolling_symbols_per_s'] / 1e3:.1f} k symbols/s, {res['rolling_symbols']:,} symbols)"
+        f" = {res['rolling_vs_encode']:.1f} x encoding the same runs"
+        f" ({res['rolling_encode_same_runs_s'] * 1000:.1f} ms)"
+    )
+
+
 def raw_sink_main(endpoint: str, expected: int, timeout: float = 120.0) -> None:
     """The baseline's receiving process: take ``pag/*/*`` samples (payload bytes, nothing else)
     the way the analyzer does, then publish the count and the time from the first to the last."""

@@ -217,7 +217,7 @@ class Analyzer:
     def handle(
         self, key: str, data: bytes, log_time: int | None = None, now: float | None = None, attachment=None
     ) -> None:
-        """Process one message; never raises. ``attachment`` (e.g. a send time) is passed on to
+        """Process one message; never raises. ``attachment`` (bytes or zenoh ZBytes, e.g. a send time) is passed on to
         ``emit`` with the outputs this message produces."""
         self._attachment = attachment
         now = time.monotonic() if now is None else now

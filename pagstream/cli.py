@@ -252,7 +252,7 @@ def cmd_demo(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
-    from analyzers.bench import bench_encoders, bench_rerun, format_bench, format_rerun
+    from analyzers.bench import bench_encoders, bench_rerun, bench_rolling, format_bench, format_rerun, format_rolling
 
     if a.hiro:
         from recorders.hiro import find_trials, read_trial
@@ -266,6 +266,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         what = "recordings " + ", ".join(a.recordings or [str(BUNDLED)])
     res = bench_encoders([r.xyz for r in runs], a.base, quick=a.quick)
     res.update(bench_rerun(runs, a.base, quick=a.quick))
+    res.update(bench_rolling(runs, quick=a.quick))
     res["input"] = what
     if a.live:
         import warnings
@@ -286,6 +287,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         print(f"input: {what}")
         print(format_bench(res))
         print(format_rerun(res))
+        print(format_rolling(res))
         if a.live:
             for tag, what in (("live", "1 pose"), ("batched", f"{res['live_batch']} poses")):
                 print(
@@ -625,7 +627,7 @@ def cmd_analyze(a: argparse.Namespace) -> int:
 
                 def on_sample(s: zenoh.Sample) -> None:
                     with lock:
-                        an.handle(str(s.key_expr), s.payload.to_bytes(), attachment=_att(s))
+                        an.handle(str(s.key_expr), s.payload.to_bytes(), attachment=s.attachment)
 
                 sub = session.declare_subscriber(
                     f"pag/{a.robots or '*'}/*", on_sample, allowed_origin=zenoh.Locality.REMOTE
@@ -677,11 +679,6 @@ def cmd_router(a: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
-
-
-def _att(sample) -> bytes | None:
-    a = sample.attachment
-    return None if a is None else a.to_bytes()
 
 
 def _live_sink(spec: str):

@@ -105,7 +105,7 @@ class Publishers:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self.sent = 0
 
-    def put(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
+    def put(self, key: str, data: bytes, attachment: bytes | zenoh.ZBytes | None = None) -> None:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self._pubs[key] = reliable_publisher(self._session, key, block=self._block)

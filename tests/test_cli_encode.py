@@ -127,3 +127,4 @@ def test_bench_prints_ratios_against_the_floor(capsys):
     for n in ("ff", "aff"):
         assert res[f"{n}_batch_vs_floor"] > 0 and res[f"{n}_chunk64_vs_batch"] > 0
     assert res["samples"] == read_run(REAL_SUCCESS).t.size
+    assert res["rolling_symbols"] == read_run(REAL_SUCCESS).encode().symbol.size and res["rolling_vs_encode"] > 0
