@@ -177,11 +177,10 @@ def bench_rolling(runs: list, quick: bool = False) -> dict[str, Any]:
     """The rolling classifier (default models) per symbol, against encoding the same runs with the
     models' encoder: whole runs pushed one symbol at a time, each ended with ``flush``."""
     from .evaluate import rolling_for
-    from .model_files import load_models
+    from .model_files import load_models, model_encoding
 
     models = load_models()
-    m = next(iter(models.values()))
-    encoder, base, step = m.encoder.lower(), m.base, m.step
+    encoder, base, step = model_encoding(models)
     sub = runs[: 40 if quick else len(runs)]
     grammars = [r.encode(encoder, base, step) for r in sub]
     rc = rolling_for(models)
@@ -249,11 +248,9 @@ def raw_sink_main(endpoint: str, expected: int, timeout: float = 120.0) -> None:
 
 
 def _free_endpoint() -> str:
-    import socket
+    from .review import free_port
 
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 def _replay_cmd(paths: list, endpoint: str, rate: float, batch: int) -> list[str]:

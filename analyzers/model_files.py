@@ -27,7 +27,7 @@ import pagstream
 from pagstream.errors import ModelError
 from pagstream.training import TaskModel
 
-__all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "DEFAULT_MODELS"]
+__all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "model_encoding", "DEFAULT_MODELS"]
 
 FORMAT = "pagstream-model/1"
 TRUSTED = [
@@ -150,3 +150,9 @@ def load_models(paths: list[str | os.PathLike] | None = None) -> dict[str, TaskM
     if len(encs) > 1:
         raise ModelError(f"models disagree on encoder/base/step: {sorted(encs)}")
     return out
+
+
+def model_encoding(models: dict[str, TaskModel]) -> tuple[str, int, float]:
+    """``(encoder, base, step)`` the models were trained on (they share one encoding)."""
+    m = next(iter(models.values()))
+    return m.encoder.lower(), m.base, m.step

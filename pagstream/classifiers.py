@@ -195,12 +195,12 @@ class OutcomeScorer(_LinearCache):
         p_last = 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0
         return p_last if self.model.classes_[-1] == "failure" else 1.0 - p_last
 
-    def phase_counts(self) -> PhaseCounts | None:
-        """An incremental equivalent of the first step, when it is a plain ``PhaseHistogram``."""
+    def phase_counts(self) -> PhaseCounts:
+        """The incremental equivalent of the first step (a plain ``PhaseHistogram``), for streaming."""
         first = self.model[0]
-        if type(first) is PhaseHistogram and first.n_extra == 0:
-            return PhaseCounts(first.n_phases, first.n_symbols)
-        return None
+        if type(first) is not PhaseHistogram or first.n_extra != 0:
+            raise ValueError(f"the prefix model must start with a PhaseHistogram without extras, not {first!r}")
+        return PhaseCounts(first.n_phases, first.n_symbols)
 
 
 class Annotation(dict):
@@ -273,22 +273,16 @@ class RollingClassifier:
         e = self.tracker.emissions(self._features(symbol, int(t_ns)))
         self._alpha = self.tracker.filter(e, self._alpha)[-1]
         self._symbols.append(symbol)
-        phases = self._phases
-        if phases is not None:
-            phases.push(symbol)
+        self._phases.push(symbol)
         if len(self._symbols) > self.max_symbols:
             half = len(self._symbols) // 2
             self._symbols = self._symbols[:half:2] + self._symbols[half:]
-            if phases is not None:
-                phases.flush()
-                for s in self._symbols:
-                    phases.push(s)
+            self._phases.flush()
+            for s in self._symbols:
+                self._phases.push(s)
         self._n += 1
-        if self._n % self.score_every == 0:
-            if phases is None:
-                self._score = self.scorer.score(np.asarray(self._symbols))
-            elif len(self._symbols) >= self.scorer.min_symbols:
-                self._score = self.scorer.score_features(phases.profile())
+        if self._n % self.score_every == 0 and len(self._symbols) >= self.scorer.min_symbols:
+            self._score = self.scorer.score_features(self._phases.profile())
         self._last = self._annotation(self._score)
         return self._last
 

@@ -160,7 +160,9 @@ def cmd_review(a: argparse.Namespace) -> int:
             output = "pagstream-review.rrd"
     models = _models(a.model)
     if models:
-        a.encoder, a.base, a.step = _model_encoding(models)
+        from analyzers.model_files import model_encoding
+
+        a.encoder, a.base, a.step = model_encoding(models)
     rep = review(
         paths,
         output=output,
@@ -199,11 +201,6 @@ def _models(spec: list[str] | None) -> dict | None:
     return load_models(spec or None)
 
 
-def _model_encoding(models: dict) -> tuple[str, int, float]:
-    m = next(iter(models.values()))
-    return m.encoder.lower(), m.base, m.step
-
-
 def cmd_demo(a: argparse.Namespace) -> int:
     import warnings
 
@@ -213,7 +210,9 @@ def cmd_demo(a: argparse.Namespace) -> int:
 
     paths = _recordings([a.recordings])
     models = _models(a.model if a.model is not None else [])
-    a.encoder, a.base, a.step = _model_encoding(models)
+    from analyzers.model_files import model_encoding
+
+    a.encoder, a.base, a.step = model_encoding(models)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         rep = review(
@@ -549,7 +548,9 @@ def cmd_analyze(a: argparse.Namespace) -> int:
 
     models = _models(a.model if a.model is not None else [])
     if models:
-        a.encoder, a.base, a.step = _model_encoding(models)
+        from analyzers.model_files import model_encoding
+
+        a.encoder, a.base, a.step = model_encoding(models)
     stop = _stop_event()
     session = None
     writer = sink = None

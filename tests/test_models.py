@@ -120,6 +120,22 @@ def test_rolling_final_answer_equals_the_offline_classifier(runs):
     assert rc.predict_one() is None, "flush starts a new run"
 
 
+def test_rolling_outcome_score_equals_the_prefix_model_on_every_scored_prefix(runs):
+    models = load_models()
+    rc = rolling_for(models)
+    scorer = models["outcome"].scorer
+    checked = 0
+    for lr in runs[:8]:
+        symbols = lr.grammar.symbol
+        for k, (s, t) in enumerate(zip(symbols.tolist(), lr.grammar.time.tolist(), strict=True)):
+            ann = rc.push(s, t)
+            if (k + 1) % rc.score_every == 0:
+                assert ann["outcome_score"] == scorer.score(symbols[: k + 1]), (lr.run.run_id, k)
+                checked += 1
+        rc.flush()
+    assert checked > 100
+
+
 def test_model_trained_on_sim_failures_and_real_successes_does_not_call_every_long_run_a_success(runs):
     model = fit_task(select_sets(runs, "BC"), "outcome", encoder="AFF", base=19, step=0.001)
     real_failures = task_samples(select_sets(runs, "F"), "outcome")
