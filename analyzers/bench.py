@@ -121,10 +121,12 @@ def bench_rerun(runs: list, base: int = 19, quick: bool = False) -> dict[str, An
 
     import rerun as rr
 
+    from pagstream.pipeline import RobotPipeline, analyze_run
+
     from .rerun_sink import RerunSink
 
     rep, mt = (1, 0.0) if quick else (3, 0.0)
-    grammars = [r.encode("aff", base) for r in runs]
+    grammars = [analyze_run(r, RobotPipeline("aff", base)) for r in runs]
     t_enc = best_time(lambda: [r.encode("aff", base) for r in runs], rep, 0.2)
     with tempfile.TemporaryDirectory() as tmp:
 
@@ -176,14 +178,16 @@ def format_rerun(res: dict[str, Any]) -> str:
 def bench_rolling(runs: list, quick: bool = False) -> dict[str, Any]:
     """The rolling classifier (default models) per symbol, against encoding the same runs with the
     models' encoder: whole runs pushed one symbol at a time, each ended with ``flush``."""
-    from .evaluate import rolling_for
-    from .model_files import load_models, model_encoding
+    from pagstream.classifiers import RollingClassifier
+    from pagstream.options import encoding
+
+    from .model_files import load_models
 
     models = load_models()
-    encoder, base, step = model_encoding(models)
+    encoder, base, step = encoding(None, models)
     sub = runs[: 40 if quick else len(runs)]
     grammars = [r.encode(encoder, base, step) for r in sub]
-    rc = rolling_for(models)
+    rc = RollingClassifier.from_models(models)
 
     def annotate() -> None:
         for g in grammars:
@@ -220,7 +224,7 @@ def raw_sink_main(endpoint: str, expected: int, timeout: float = 120.0) -> None:
 
     import zenoh
 
-    from recorders.zenoh_io import reliable_publisher, zenoh_config
+    from pagstream.recorders.zenoh_io import reliable_publisher, zenoh_config
 
     s = zenoh.open(zenoh_config(listen=[endpoint]))
     lock = threading.Lock()
@@ -248,7 +252,7 @@ def raw_sink_main(endpoint: str, expected: int, timeout: float = 120.0) -> None:
 
 
 def _free_endpoint() -> str:
-    from .review import free_port
+    from .processes import free_port
 
     return f"tcp/127.0.0.1:{free_port()}"
 
@@ -269,10 +273,10 @@ def _raw_run(paths: list, batch: int, messages: int) -> dict[str, Any]:
 
     import zenoh
 
-    from recorders.zenoh_io import zenoh_config
+    from pagstream.recorders.zenoh_io import zenoh_config
 
     ep = _free_endpoint()
-    code = f"from analyzers.bench import raw_sink_main; raw_sink_main({ep!r}, {messages})"
+    code = f"from pagstream.analyzers.bench import raw_sink_main; raw_sink_main({ep!r}, {messages})"
     sink = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     got: list[dict] = []
     try:
@@ -296,51 +300,92 @@ def _raw_run(paths: list, batch: int, messages: int) -> dict[str, Any]:
     return {"messages": raw["received"], "messages_per_s": raw["received"] / raw["elapsed_s"]}
 
 
+class _OutputWatch:
+    """Subscribes to an analyzer's grammar and annotations: when the first symbol and the last
+    final annotation came, which robots finished, and each symbol's publish-to-receive latency."""
+
+    def __init__(self, endpoint: str):
+        import threading
+
+        import zenoh
+
+        from pagstream.recorders.zenoh_io import zenoh_config
+
+        self.finals: set[str] = set()
+        self.latency_ms: list[float] = []
+        self.first = self.last = 0.0
+        self._lock = threading.Lock()
+        self._session = zenoh.open(zenoh_config(connect=[endpoint]))
+        self._subs = [
+            self._session.declare_subscriber("pag/*/grammar", self._on_grammar),
+            self._session.declare_subscriber("pag/*/annotation", self._on_annotation),
+        ]
+
+    def _on_grammar(self, smp) -> None:
+        from pagstream.recorders.replay import attachment_time
+
+        t = attachment_time(smp.attachment)
+        with self._lock:
+            self.first = self.first or time.monotonic()
+            if t is not None:
+                self.latency_ms.append((time.time_ns() - t) / 1e6)
+
+    def _on_annotation(self, smp) -> None:
+        if b'"final"' in smp.payload.to_bytes():
+            with self._lock:
+                self.finals.add(str(smp.key_expr).split("/")[1])
+                self.last = time.monotonic()
+
+    def close(self) -> None:
+        for x in self._subs:
+            x.undeclare()
+        self._session.close()
+
+
+def _start_analyzer(endpoint: str):
+    """``pagstream analyze`` listening on ``endpoint``, once it says it is analyzing."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pagstream", "analyze", "--listen", endpoint, "--idle", "600"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    while "analyzing" not in proc.stderr.readline():
+        if proc.poll() is not None:
+            raise RuntimeError("analyzer did not start")
+    return proc
+
+
+def _analyzer_counters(proc) -> dict[str, Any]:
+    """SIGINT the analyzer and read the counters it prints at exit."""
+    import json as _json
+    import subprocess
+
+    proc.send_signal(2)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    if not lines:
+        raise RuntimeError(f"the analyzer gave no counters (exit {proc.returncode}): {err[-500:]}")
+    return _json.loads(lines[-1])["stats"]
+
+
 def _analyzer_run(paths: list, rate: float, batch: int) -> dict[str, Any]:
     """``pagstream replay`` into ``pagstream analyze``: poses/s from the first symbol out to the last
     final annotation, poses lost, and publish-to-grammar latency from the attachment's send time."""
     import json as _json
     import subprocess
-    import sys
-    import threading
-
-    import zenoh
-
-    from recorders.replay import attachment_time
-    from recorders.zenoh_io import zenoh_config
 
     ep = _free_endpoint()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "pagstream", "analyze", "--listen", ep, "--idle", "600"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    robots = len(paths)
-    finals: set[str] = set()
-    lat: list[float] = []
-    marks = {"first": 0.0, "last": 0.0}
-    lock = threading.Lock()
-
-    def on_grammar(smp: zenoh.Sample) -> None:
-        t = attachment_time(smp.attachment)
-        with lock:
-            marks["first"] = marks["first"] or time.monotonic()
-            if t is not None:
-                lat.append((time.time_ns() - t) / 1e6)
-
-    def on_ann(smp: zenoh.Sample) -> None:
-        if b'"final"' in smp.payload.to_bytes():
-            with lock:
-                finals.add(str(smp.key_expr).split("/")[1])
-                marks["last"] = time.monotonic()
-
+    proc = _start_analyzer(ep)
     try:
-        while "analyzing" not in proc.stderr.readline():
-            if proc.poll() is not None:
-                raise RuntimeError("analyzer did not start")
-        s = zenoh.open(zenoh_config(connect=[ep]))
-        subs = [s.declare_subscriber("pag/*/grammar", on_grammar), s.declare_subscriber("pag/*/annotation", on_ann)]
+        watch = _OutputWatch(ep)
         time.sleep(0.5)
         t0 = time.monotonic()
         # the publisher is its own process: one process both publishing with BLOCK and receiving
@@ -348,29 +393,19 @@ def _analyzer_run(paths: list, rate: float, batch: int) -> dict[str, Any]:
         rep = subprocess.run(_replay_cmd(paths, ep, rate, batch), capture_output=True, text=True, timeout=600)
         sent = _json.loads(rep.stdout.strip().splitlines()[-1])["sent"]
         deadline = time.monotonic() + 120
-        while len(finals) < robots and time.monotonic() < deadline:
+        while len(watch.finals) < len(paths) and time.monotonic() < deadline:
             time.sleep(0.02)
-        elapsed = (marks["last"] or time.monotonic()) - (marks["first"] or t0)
-        for x in subs:
-            x.undeclare()
-        s.close()
+        elapsed = (watch.last or time.monotonic()) - (watch.first or t0)
+        watch.close()
     finally:
-        proc.send_signal(2)
-        try:
-            out, err = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, err = proc.communicate()
-    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-    if not lines:
-        raise RuntimeError(f"the analyzer gave no counters (exit {proc.returncode}): {err[-500:]}")
-    stats = _json.loads(lines[-1])["stats"]
+        stats = _analyzer_counters(proc)
     poses_in = sum(r["poses"] for r in stats["robots"].values())
+    lat = watch.latency_ms
     return {
         "poses_per_s": poses_in / elapsed,
         "poses": poses_in,
         "messages_sent": sum(sent.values()),
-        "finals": len(finals),
+        "finals": len(watch.finals),
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat else float("nan"),
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat else float("nan"),
         "symbols_received": len(lat),
@@ -383,7 +418,7 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10) -> dict[str, Any]
     same messages from the same replay process into a process that only receives them; then
     latency with the fleet paced to 20,000 poses/s (the longest recording on every robot, so
     every robot streams for the whole measurement)."""
-    from recorders.replay import fleet_plan, replay_schedule
+    from pagstream.recorders.replay import fleet_plan, replay_schedule
 
     fleet = [paths[i % len(paths)] for i in range(robots)]
     plan = fleet_plan(fleet)
@@ -417,7 +452,7 @@ def bench_memory(run, total: int = 1_000_000, first: int = 100_000) -> dict[str,
     the recording looped with time moving on): bounded state per robot means no growth."""
     import resource
 
-    from pagstream import messages as msg
+    from pagstream.records import Pose, dumps
 
     from .live import Analyzer
 
@@ -435,7 +470,7 @@ def bench_memory(run, total: int = 1_000_000, first: int = 100_000) -> dict[str,
     for i in range(total):
         k, loop = i % n, i // n
         xyz = run.xyz[k] + loop * 1e-3  # a new, slightly shifted lap: the robot keeps moving
-        an.handle("pag/mem/pose", msg.dumps(msg.pose_payload(int(run.t[k]) + loop * span, xyz)))
+        an.handle("pag/mem/pose", dumps(Pose(int(run.t[k]) + loop * span, tuple(xyz)).to_json()))
         if i + 1 == first:
             out["rss_mb_at_first"] = rss_mb()
     out["rss_mb_at_total"] = rss_mb()
@@ -444,3 +479,32 @@ def bench_memory(run, total: int = 1_000_000, first: int = 100_000) -> dict[str,
     out["memory_poses_per_s_in_process"] = total / (time.perf_counter() - t0)
     out["memory_symbols"] = an.robots["mem"].symbols
     return out
+
+
+def format_live(res: dict[str, Any]) -> str:
+    """The live-path figures of ``bench_live`` as lines of text."""
+    lines = []
+    for tag, what in (("live", "1 pose"), ("batched", f"{res['live_batch']} poses")):
+        lines.append(
+            f"  live path, {res['live_robots']} robots at --rate 0, {what} per message, one analyzer:"
+            f" {res[f'{tag}_poses_per_s']:,.0f} poses/s, lost {res[f'{tag}_lost']}"
+            f" = {res[f'{tag}_vs_raw_zenoh']:.0%} of the raw zenoh rate of the same messages"
+            f" ({res[f'{tag}_raw_poses_per_s']:,.0f} poses/s);"
+            f" publish->grammar p50 {res[f'{tag}_latency_ms_p50']:.1f} ms,"
+            f" p99 {res[f'{tag}_latency_ms_p99']:.1f} ms (queueing)"
+        )
+    lines.append(
+        f"  live path paced at {res['paced_target_poses_per_s']:,.0f} poses/s (1 pose per message):"
+        f" {res['paced_poses_per_s']:,.0f} poses/s, lost {res['paced_lost']},"
+        f" publish->grammar p50 {res['paced_latency_ms_p50']:.2f} ms, p99 {res['paced_latency_ms_p99']:.2f} ms"
+    )
+    return "\n".join(lines)
+
+
+def format_memory(res: dict[str, Any]) -> str:
+    lo, hi = res["memory_poses"]
+    return (
+        f"  memory: RSS {res['rss_mb_at_total']:.1f} MB after {hi:,} poses"
+        f" - {res['rss_mb_at_first']:.1f} MB after {lo:,} = {res['memory_growth_mb']:+.1f} MB"
+        f" ({res['memory_symbols']:,} symbols, one robot)"
+    )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,7 +10,7 @@ import numpy as np
 from sklearn.base import clone
 from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import accuracy_score, balanced_accuracy_score, confusion_matrix
-from sklearn.model_selection import GridSearchCV, StratifiedKFold
+from sklearn.model_selection import GridSearchCV
 from sklearn.neighbors import KNeighborsClassifier
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
@@ -20,11 +19,12 @@ from sklearn.svm import SVC, LinearSVC
 from pagstream.classifiers import RollingClassifier
 from pagstream.dataset import EXTRAS, SETS, LabelledRun, dedupe_runs, feature_matrix, select_sets, task_samples
 from pagstream.encoders import DEFAULT_STEP
+from pagstream.errors import InputError
 from pagstream.features import SymbolAligner
-from pagstream.messages import BEHAVIORS
-from pagstream.run import frame_accuracy
-from pagstream.training import GRIDS, TaskModel, _inner_cv
-from recorders.mcap_io import read_runs
+from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
+from pagstream.recorders.sources import read_runs
+from pagstream.run import Run, behavior_at
+from pagstream.training import GRIDS, TaskModel, cv_splitter, expected_fit_warnings, inner_cv
 
 __all__ = [
     "PAPER",
@@ -36,8 +36,8 @@ __all__ = [
     "format_protocol",
     "cross_validated_online",
     "summarize",
-    "rolling_for",
-    "run_online",
+    "frame_accuracy",
+    "format_online",
 ]
 
 # The paper's published averages (FF, DCC19, SVC linear kernel).
@@ -75,13 +75,18 @@ def _baseline(task: str) -> Any:
     return make_pipeline(StandardScaler(), LogisticRegression(class_weight="balanced"))
 
 
-def _splitter(k: int, y: np.ndarray, seed: int):
-    """Stratified k-fold when every class has k members, else shuffled plain k-fold."""
-    from sklearn.model_selection import KFold
+def frame_accuracy(run: Run, result: RunResult, before: str = "") -> float | None:
+    """Fraction of the run's accepted pose samples whose predicted behavior equals the true one.
 
-    if int(np.unique(y, return_counts=True)[1].min()) >= k:
-        return StratifiedKFold(k, shuffle=True, random_state=seed)
-    return KFold(k, shuffle=True, random_state=seed)
+    The prediction at a sample is the latest annotation at or before it (``before`` until the
+    first); the truth comes from the run's transitions (None without them or without annotations)."""
+    if not run.transitions or not result.annotations:
+        return None
+    truth = behavior_at(result.t_ns, run.transitions)
+    ann_t = np.array([a.t_ns for a in result.annotations], dtype=np.int64)
+    k = np.searchsorted(ann_t, result.t_ns, side="right") - 1
+    labels = np.array([*(a.behavior for a in result.annotations), before], dtype=object)
+    return float((labels[np.where(k >= 0, k, len(result.annotations))] == truth).mean())
 
 
 def _cv_scores(fold_predict, y: np.ndarray, ks: Sequence[int], repeats: int, rng_seed: int = 0) -> dict[str, Any]:
@@ -94,7 +99,7 @@ def _cv_scores(fold_predict, y: np.ndarray, ks: Sequence[int], repeats: int, rng
         ka = []
         for r in range(repeats):
             pred = np.empty(len(y), dtype=object)
-            for tr, te in _splitter(k, y, rng_seed + 1000 * k + r).split(np.zeros(len(y)), y):
+            for tr, te in cv_splitter(y, k, seed=rng_seed + 1000 * k + r).split(np.zeros(len(y)), y):
                 pred[te] = fold_predict(tr, te)
             accs.append(accuracy_score(y, pred.astype(str)))
             baccs.append(balanced_accuracy_score(y, pred.astype(str)))
@@ -118,7 +123,7 @@ def _estimator_scores(
     def fold_predict(tr: np.ndarray, te: np.ndarray) -> np.ndarray:
         m = clone(est)
         if nested:
-            m.set_params(cv=_inner_cv(y[tr]))
+            m.set_params(cv=inner_cv(y[tr]))
         return m.fit(X[tr], y[tr]).predict(X[te])
 
     return _cv_scores(fold_predict, y, ks, repeats)
@@ -146,7 +151,7 @@ class PrecomputedBehaviorKnn:
         return y[train][np.argmin(d, axis=1)]
 
     def fit_predict(self, train: np.ndarray, test: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
-        inner = _inner_cv(y[train])
+        inner = inner_cv(y[train])
         best, best_w = -1.0, self.weights[0]
         for w in self.weights:
             pred = np.empty(len(train), dtype=object)
@@ -156,6 +161,39 @@ class PrecomputedBehaviorKnn:
             if score > best + 1e-12:
                 best, best_w = score, w
         return self._predict(train, test, y, best_w), best_w
+
+
+def _candidates(task: str, X: np.ndarray, base: int, methods: Sequence[str]) -> list[tuple[str, Any, np.ndarray, bool]]:
+    """``(method name, estimator or precomputed kNN tag, features, nested)`` of one protocol cell."""
+    grammar = X[:, len(EXTRAS) :]
+    cands: list[tuple[str, Any, np.ndarray, bool]] = []
+    if "paper" in methods:
+        cands += [(n, m, grammar, False) for n, m in paper_methods().items()]
+    if "ours" in methods and task == "behavior":
+        cands += [("ours", "knn", X, True), ("ours, grammar only", "knn-grammar", X, True)]
+    elif "ours" in methods:
+        from pagstream.features import PhaseHistogram
+
+        phase = PhaseHistogram(8, base).fit(grammar).transform(grammar)  # stateless
+        svm = make_pipeline(StandardScaler(), SVC(kernel="linear", class_weight="balanced"))
+        grid = {"svc__C": GRIDS["outcome"]["svc__C"]}
+        cands.append(("ours", GridSearchCV(svm, grid, cv=3, scoring="balanced_accuracy"), phase, True))
+    if "baseline" in methods:
+        extra = X[:, : len(EXTRAS)] if task == "behavior" else X[:, :2]
+        cands.append(("extras only" if task == "behavior" else "duration+path only", _baseline(task), extra, False))
+    return cands
+
+
+def _protocol_cell(enc, task, ds, name, est, feats, y, nested, ks, repeats) -> dict[str, Any]:
+    with expected_fit_warnings():
+        if isinstance(est, str):
+            knn = PrecomputedBehaviorKnn(
+                feats, weights=[0.0] if est == "knn-grammar" else GRIDS["behavior"]["extra_weight"]
+            )
+            res = _cv_scores(lambda tr, te: knn.fit_predict(tr, te, y)[0], y, ks, repeats)
+        else:
+            res = _estimator_scores(est, feats, y, ks, repeats, nested)
+    return {"encoder": enc.upper(), "task": task, "dataset": ds, "method": name, "n": int(len(y)), **res}
 
 
 def protocol(
@@ -170,6 +208,7 @@ def protocol(
     n_jobs: int = 1,
 ) -> list[dict[str, Any]]:
     """The paper's table: every encoder, data set, task and method, k-fold CV for each k."""
+    from joblib import Parallel, delayed
     from tqdm import tqdm
 
     jobs = []
@@ -177,49 +216,13 @@ def protocol(
         for task in tasks:
             for ds in DATASETS[task]:
                 samples = task_samples(select_sets(runs, ds), task)
-                labels = {s.label for s in samples}
-                if len(labels) < 2:
+                if len({s.label for s in samples}) < 2:
                     continue
                 X, y, _ = feature_matrix(samples, extras=True)
-                grammar = X[:, len(EXTRAS) :]
-                cands: list[tuple[str, Any, np.ndarray, bool]] = []
-                if "paper" in methods:
-                    cands += [(n, m, grammar, False) for n, m in paper_methods().items()]
-                if "ours" in methods:
-                    if task == "behavior":
-                        cands.append(("ours", "knn", X, True))
-                        cands.append(("ours, grammar only", "knn-grammar", X, True))
-                    else:
-                        from pagstream.features import PhaseHistogram
-
-                        phase = PhaseHistogram(8, base).fit(grammar).transform(grammar)  # stateless
-                        svm = make_pipeline(StandardScaler(), SVC(kernel="linear", class_weight="balanced"))
-                        grid = {"svc__C": GRIDS["outcome"]["svc__C"]}
-                        cands.append(("ours", GridSearchCV(svm, grid, cv=3, scoring="balanced_accuracy"), phase, True))
-                if "baseline" in methods:
-                    extra = X[:, : len(EXTRAS)] if task == "behavior" else X[:, :2]
-                    cands.append(
-                        ("extras only" if task == "behavior" else "duration+path only", _baseline(task), extra, False)
-                    )
-                for name, est, feats, nested in cands:
-                    jobs.append((enc, task, ds, name, est, feats, y, nested))
-    from joblib import Parallel, delayed
-
-    def cell(enc, task, ds, name, est, feats, y, nested):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # small classes, unconverged LinearSVC: expected on this data
-            if isinstance(est, str):
-                knn = PrecomputedBehaviorKnn(
-                    feats, weights=[0.0] if est == "knn-grammar" else GRIDS["behavior"]["extra_weight"]
-                )
-                res = _cv_scores(lambda tr, te, knn=knn: knn.fit_predict(tr, te, y)[0], y, ks, repeats)
-            else:
-                res = _estimator_scores(est, feats, y, ks, repeats, nested)
-        return {"encoder": enc.upper(), "task": task, "dataset": ds, "method": name, "n": int(len(y)), **res}
-
+                for name, est, feats, nested in _candidates(task, X, base, methods):
+                    jobs.append((enc, task, ds, name, est, feats, y, nested, ks, repeats))
     it = tqdm(jobs, desc="protocol", unit="cell", disable=None if progress else True)
-    rows = list(Parallel(n_jobs=n_jobs)(delayed(cell)(*j) for j in it))
-    return rows
+    return list(Parallel(n_jobs=n_jobs)(delayed(_protocol_cell)(*j) for j in it))
 
 
 def format_protocol(rows: list[dict[str, Any]]) -> str:
@@ -242,7 +245,7 @@ def evaluate_model(model: TaskModel, runs: Sequence[LabelledRun]) -> dict[str, A
     """Accuracy, balanced accuracy and confusion matrix of a trained model on these runs."""
     samples = task_samples(runs, model.task)
     if not samples:
-        raise ValueError(f"no {model.task} samples in these recordings")
+        raise InputError(f"no {model.task} samples in these recordings")
     X, y, _ = feature_matrix(samples, extras=model.extras)
     pred = np.asarray(model.estimator.predict(X)).astype(str)
     labels = sorted(set(model.classes) | set(y.tolist()))
@@ -261,40 +264,30 @@ def evaluate_model(model: TaskModel, runs: Sequence[LabelledRun]) -> dict[str, A
     }
 
 
-def rolling_for(models: dict[str, TaskModel]) -> RollingClassifier:
-    b, o = models["behavior"], models["outcome"]
-    return RollingClassifier(b.tracker, o.estimator, o.scorer)
-
-
-def run_online(rc: RollingClassifier, lr: LabelledRun) -> tuple[list[dict], dict]:
-    """Every annotation of a run (one per symbol) and the final one."""
-    g = lr.grammar
-    anns = [rc.push(s, t) for s, t in zip(g.symbol.tolist(), g.time.tolist(), strict=True)]
-    return anns, rc.flush()
-
-
-def _online_row(rc: RollingClassifier, lr: LabelledRun, threshold: float) -> dict[str, Any]:
-    """One run through the rolling classifier: frame accuracy, transition delays, final call, lead or alarm."""
-    anns, fin = run_online(rc, lr)
-    run, g = lr.run, lr.grammar
-    seq = [a["behavior"] for a in anns]
+def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, threshold: float) -> dict[str, Any]:
+    """One run through the pipeline with the rolling classifier: frame accuracy, transition
+    delays, final call, lead or false alarm."""
+    run = lr.run
+    res = analyze_run(run, RobotPipeline(model.encoder.lower(), model.base, model.step, classifier=rc))
+    seq = [a.behavior for a in res.annotations]
+    times = [a.t_ns for a in res.annotations]
     row: dict[str, Any] = {
         "run": run.run_id,
         "source": run.source,
         "outcome": run.outcome,
-        "final": fin["outcome"],
+        "final": res.final.outcome if res.final else None,
         "threshold": threshold,
-        "frame_accuracy": frame_accuracy(run, g.time, seq, BEHAVIORS[0]),
+        "frame_accuracy": frame_accuracy(run, res, rc.behaviors[0]),
         "delays_s": [],
     }
     if row["frame_accuracy"] is not None:
         for t0, b in run.transitions[1:]:
-            hit = next((i for i in range(len(seq)) if g.time[i] >= t0 and seq[i] == b), None)
+            hit = next((i for i in range(len(seq)) if times[i] >= t0 and seq[i] == b), None)
             if hit is not None:
-                row["delays_s"].append((int(g.time[hit]) - t0) / 1e9)
-    cross = np.flatnonzero(np.array([a["outcome_score"] for a in anns]) >= threshold)
+                row["delays_s"].append((times[hit] - t0) / 1e9)
+    cross = np.flatnonzero(np.array([a.outcome_score for a in res.annotations]) >= threshold)
     if run.outcome == "failure":
-        row["lead_s"] = (int(run.t[-1]) - int(g.time[cross[0]])) / 1e9 if cross.size else 0.0
+        row["lead_s"] = (int(run.t[-1]) - times[cross[0]]) / 1e9 if cross.size else 0.0
     elif run.outcome == "success":
         row["false_alarm"] = bool(cross.size)
     return row
@@ -328,9 +321,9 @@ def summarize(per_run: list[dict[str, Any]]) -> dict[str, Any]:
 
 def online_metrics(models: dict[str, TaskModel], runs: Sequence[LabelledRun]) -> dict[str, Any]:
     """Frame-wise behavior accuracy, transition delays, final outcome accuracy, failure lead and false alarms."""
-    rc = rolling_for(models)
+    rc = RollingClassifier.from_models(models)
     thr = models["outcome"].scorer.threshold
-    return summarize([_online_row(rc, lr, thr) for lr in runs])
+    return summarize([_online_row(models["behavior"], rc, lr, thr) for lr in runs])
 
 
 def cross_validated_online(
@@ -348,3 +341,40 @@ def cross_validated_online(
         models = {t: fit_task(train, t, encoder=encoder, base=base, step=step) for t in ("behavior", "outcome")}
         rows.extend(online_metrics(models, [runs[i] for i in te])["per_run"])
     return {**summarize(rows), "folds": folds}
+
+
+def format_online(on: dict) -> str:
+    """The online figures as lines of text."""
+
+    def pct(v):
+        return "n/a" if v is None else f"{v:.1%}"
+
+    def sec(v):
+        return "n/a" if v is None else f"{v:.2f} s"
+
+    return "\n".join(
+        [
+            f"online, {on['runs']} runs (no transitions used):",
+            f"  frame-wise behavior accuracy: real runs {pct(on['frame_accuracy_real'])},"
+            f" all {pct(on['frame_accuracy_all'])}",
+            f"  transitions detected: {on['transitions_detected']},"
+            f" median delay {sec(on['transition_delay_s_median'])}",
+            f"  outcome at the end of the run: {pct(on['final_outcome_accuracy'])}",
+            f"  failures flagged {pct(on['failures_flagged'])},"
+            f" mean lead before the end {sec(on['failure_lead_s_mean'])}"
+            f" (real failures {sec(on['failure_lead_s_mean_real'])}); threshold {on['threshold']:.3f}",
+            f"  false alarms on successful runs: {pct(on['false_alarm_rate'])}",
+        ]
+    )
+
+
+def format_model_scores(task: str, res: dict[str, Any]) -> str:
+    """``evaluate_model``'s figures and confusion matrix as lines of text."""
+    lines = [
+        f"{task}: {res['n']} samples, accuracy {res['accuracy']:.1%}, balanced accuracy {res['balanced_accuracy']:.1%};"
+        " by set " + ", ".join(f"{k or '?'} {v:.1%}" for k, v in res["by_source"].items()),
+        f"  confusion (rows true, columns predicted: {', '.join(res['labels'])}):",
+    ]
+    for lab, row in zip(res["labels"], res["confusion"], strict=True):
+        lines.append(f"    {lab:<10} {' '.join(f'{v:4d}' for v in row)}")
+    return "\n".join(lines)

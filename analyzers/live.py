@@ -1,11 +1,11 @@
-"""``pagstream analyze``: per robot, a streaming encoder and the rolling classifier, live or from MCAP.
+"""The live analyzer: messages in (zenoh samples or MCAP recordings), one ``RobotPipeline`` per
+robot, outputs out (zenoh, MCAP, Rerun).
 
-Inputs are the design's streams (``pag/<robot>/{pose,transition,wrench,outcome}``, and
-``pag/<robot>/poses`` for several poses per message); outputs are
-``pag/<robot>/grammar`` (one message per symbol) and ``pag/<robot>/annotation`` (after every
-symbol, and a final one with ``"final": true`` when the run closes), sent to zenoh, MCAP and/or
-Rerun. A bad message is counted, logged once per robot and kind, and skipped: nothing raises
-out of ``Analyzer.handle``.
+Inputs are the design's streams (``pag/<robot>/{pose,poses,transition,wrench,outcome}``); outputs
+are ``pag/<robot>/grammar`` (one message per symbol), ``pag/<robot>/annotation`` (after every
+symbol, and a final one with ``"final": true`` when the run closes) and ``pag/<robot>/log``
+(``foxglove.Log`` lines). A bad message is counted, logged once per robot and kind, and skipped:
+nothing raises out of ``Analyzer.handle``.
 """
 
 from __future__ import annotations
@@ -15,145 +15,32 @@ import logging
 import math
 import os
 import time
+import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
+from pagstream import records as rec
+from pagstream.classifiers import RollingClassifier
+from pagstream.dcc import dcc_names, p_from_size
+from pagstream.encoders import DEFAULT_STEP
+from pagstream.errors import DecodeError, UsageError
+from pagstream.pipeline import Event, Fault, RobotPipeline
 
-from pagstream import messages as msg
-from pagstream.encoders import DEFAULT_STEP, make_encoder
-from pagstream.errors import DecodeError
-
-__all__ = ["RobotAnalyzer", "Analyzer", "mcap_inputs"]
+__all__ = ["Analyzer", "mcap_inputs", "shard_of", "shard_filter", "serve"]
 
 log = logging.getLogger(__name__)
 
-Output = tuple[str, str, dict[str, Any], int]  # robot, stream, payload, pose sample index
 _MAX_ROUTES = 65_536  # keys remembered with their parsed route (bounded: keys come from the network)
 
 
-@dataclass
-class RobotAnalyzer:
-    """One robot's run state. Memory is bounded: the encoder's state, the classifier's window and
-    (capped) grammar, and counters."""
-
-    robot: str
-    encoder: str = "aff"
-    base: int = 19
-    step: float = DEFAULT_STEP
-    models: dict | None = None
-    symbols: int = 0  # grammar index, per robot, across runs
-    runs: int = 0
-    poses: int = 0
-    counts: dict[str, int] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        self._enc = make_encoder(self.encoder, self.base, self.step)
-        self._name = self._enc.name
-        self._rc = None
-        if self.models:
-            from .evaluate import rolling_for
-
-            self._rc = rolling_for(self.models)
-        self._open = False
-        self._sample = 0
-        self._last_t: int | None = None
-        self._said: tuple | None = None
-        from pagstream.dcc import dcc_names, p_from_size
-
-        self._names = dcc_names(p_from_size(self.base))
-
-    def pose(self, p: msg.Pose) -> tuple[list[Output], str | None]:
-        """Feed one pose; returns the outputs and, if it was skipped, the fault kind."""
-        x, y, z = p.xyz
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-            return [], "nonfinite"
-        if self._last_t is not None and p.t_ns <= self._last_t:
-            return [], "duplicate" if p.t_ns == self._last_t else "backwards"
-        self._last_t = p.t_ns
-        if not self._open:
-            self._open, self._sample = True, 0
-            self.runs += 1
-        self._sample += 1
-        self.poses += 1
-        return self._outputs(self._enc.push(p.t_ns, p.xyz)), None
-
-    def pose_batch(self, b: msg.PoseBatch) -> tuple[list[Output], dict[str, int], np.ndarray]:
-        """Feed a batch of poses; returns the outputs, the skipped poses per fault kind, and the
-        accepted poses' indices into the batch. The same checks, in the same order, as ``pose``."""
-        t = b.t_ns
-        finite = np.isfinite(b.xyz).all(axis=1)
-        before = np.iinfo(np.int64).min if self._last_t is None else self._last_t
-        latest = np.maximum.accumulate(np.where(finite, t, before))  # latest accepted time so far
-        prev = np.concatenate([[before], latest[:-1]])
-        ok = finite & (t > prev)
-        faults = {
-            "nonfinite": int((~finite).sum()),
-            "duplicate": int((finite & (t == prev)).sum()),
-            "backwards": int((finite & (t < prev)).sum()),
-        }
-        idx = np.flatnonzero(ok)
-        if not idx.size:
-            return [], faults, idx
-        self._last_t = int(t[idx[-1]])
-        if not self._open:
-            self._open, self._sample = True, 0
-            self.runs += 1
-        self._sample += idx.size
-        self.poses += idx.size
-        return self._outputs(self._enc.push(t[idx], b.xyz[idx])), faults, idx
-
-    def _outputs(self, g) -> list[Output]:
-        """The messages for new symbols: grammar, a log line, and the annotation after each."""
-        out: list[Output] = []
-        for s, t, sample in zip(g.symbol.tolist(), g.time.tolist(), g.sample.tolist(), strict=True):
-            out.append((self.robot, "grammar", msg.symbol_payload(t, self.symbols, s, self._name, self.base), sample))
-            line = f"grammar #{self.symbols}: {s} {self._names[s]}"
-            out.append((self.robot, "log", msg.log_payload(t, line, "DEBUG"), sample))
-            self.symbols += 1
-            if self._rc is not None:
-                a = self._rc.push(s, t)
-                ann = msg.annotation_payload(t, a["behavior"], a["behavior_scores"], a["outcome"], a["outcome_score"])
-                out.append((self.robot, "annotation", ann, sample))
-                said = (a["behavior"], a["outcome"])
-                if said != self._said:
-                    self._said = said
-                    text = f"behavior {a['behavior']}, outcome {a['outcome']} (p_failure {a['outcome_score']:.2f})"
-                    out.append((self.robot, "log", msg.log_payload(t, text), sample))
-        return out
-
-    def close_run(self) -> list[Output]:
-        """End the current run: the final annotation (with the whole-run outcome), state reset."""
-        if not self._open:
-            return []
-        self._open = False
-        self._enc.flush()
-        out: list[Output] = []
-        if self._rc is not None and self._last_t is not None:
-            a = self._rc.flush()
-            payload = msg.annotation_payload(
-                self._last_t, a["behavior"], a["behavior_scores"], a["outcome"], a["outcome_score"]
-            )
-            payload["final"] = True
-            out.append((self.robot, "annotation", payload, max(self._sample - 1, 0)))
-            level = "WARNING" if a["outcome"] == "failure" else "INFO"
-            text = f"run {self.runs} ends: outcome {a['outcome']} (p_failure {a['outcome_score']:.2f})"
-            out.append((self.robot, "log", msg.log_payload(self._last_t, text, level), max(self._sample - 1, 0)))
-        self._said = None
-        self._last_t = None
-        return out
-
-    @property
-    def sample(self) -> int:
-        return max(self._sample - 1, 0)
-
-
 class Analyzer:
-    """Dispatches incoming messages to per-robot analyzers and their outputs to the sinks.
+    """Dispatches incoming messages to per-robot pipelines and their events to the sinks.
 
     Parameters
     ----------
+    encoder, base, step : the encoding (see ``RobotPipeline``)
+    models : dict of task models or None
+        With a behavior and an outcome model, every robot gets a rolling classifier.
     emit : callable(robot, stream, payload bytes, log_time ns, attachment) or None
         Where outputs go (zenoh publishers, an MCAP writer …); called for every output.
     record : callable(key, payload bytes, log_time ns) or None
@@ -163,6 +50,8 @@ class Analyzer:
         A zenoh key-expression chunk selecting robot names (``robot-*``, ``r1``); others are ignored.
     idle : float or None
         Seconds of silence after which a robot's run is closed.
+    accept : callable(robot) -> bool or None
+        Another robot filter (``--shard``).
     """
 
     def __init__(
@@ -172,7 +61,7 @@ class Analyzer:
         base: int = 19,
         step: float = DEFAULT_STEP,
         models: dict | None = None,
-        emit: Callable[[str, str, bytes, int, bytes | None], None] | None = None,
+        emit: Callable[[str, str, bytes, int, Any], None] | None = None,
         record: Callable[[str, bytes, int], None] | None = None,
         sink=None,
         robots: str | None = None,
@@ -187,13 +76,15 @@ class Analyzer:
             import zenoh
 
             self._robots_expr = zenoh.KeyExpr(f"pag/{robots}/x")
-        self.robots: dict[str, RobotAnalyzer] = {}
+        self.robots: dict[str, RobotPipeline] = {}
         self.faults: dict[tuple[str, str], int] = {}
         self.outputs: dict[str, int] = {}
         self._seen: dict[str, float] = {}
+        self._said: dict[str, tuple[str, str]] = {}
         self._attachment = None
         self._routes: dict[str, tuple[str, str, bool]] = {}  # key -> robot, stream, wanted
         self._last_tick = -math.inf
+        self._names = dcc_names(p_from_size(base))
 
     # -- faults ---------------------------------------------------------------------------
     def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
@@ -217,19 +108,19 @@ class Analyzer:
     def handle(
         self, key: str, data: bytes, log_time: int | None = None, now: float | None = None, attachment=None
     ) -> None:
-        """Process one message; never raises. ``attachment`` (bytes or zenoh ZBytes, e.g. a send time) is passed on to
-        ``emit`` with the outputs this message produces."""
+        """Process one message; never raises. ``log_time`` is its receive time (ns; default: now);
+        ``attachment`` (bytes or zenoh ZBytes, e.g. a send time) goes out with the outputs it causes."""
         self._attachment = attachment
         now = time.monotonic() if now is None else now
         log_time = time.time_ns() if log_time is None else log_time
         route = self._routes.get(key)
         if route is None:
             try:
-                robot, stream = msg.split_topic(key)
+                robot, stream = rec.split_topic(key)
             except DecodeError as err:
                 self.fault("?", "bad key", str(err))
                 return
-            route = (robot, stream, stream not in msg.OUTPUT_STREAMS and self.wants(robot))
+            route = (robot, stream, stream not in rec.OUTPUT_STREAMS and self.wants(robot))
             if len(self._routes) < _MAX_ROUTES:
                 self._routes[key] = route
         robot, stream, wanted = route
@@ -240,76 +131,89 @@ class Analyzer:
         except Exception as err:  # a live analyzer never dies on a bad message
             self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
 
-    def _robot(self, robot: str) -> RobotAnalyzer:
-        ra = self.robots.get(robot)
-        if ra is None:
-            ra = self.robots[robot] = RobotAnalyzer(robot, self.encoder, self.base, self.step, self.models)
+    def _pipeline(self, robot: str) -> RobotPipeline:
+        p = self.robots.get(robot)
+        if p is None:
+            rc = RollingClassifier.from_models(self.models) if self.models else None
+            p = self.robots[robot] = RobotPipeline(self.encoder, self.base, self.step, classifier=rc)
             log.info("robot %s appeared", robot)
-        return ra
+        return p
 
     def _handle(self, robot: str, stream: str, data: bytes, log_time: int, now: float) -> None:
-        if stream not in msg.INPUT_STREAMS:
-            self.fault(robot, "unknown stream", stream)
+        if stream not in rec.INPUT_STREAMS:
+            self.fault(robot, "unknown stream", stream[:40])
             return
         if self.record is not None:
-            self.record(msg.key(robot, stream), data, log_time)
+            self.record(rec.key(robot, stream), data, log_time)
         try:
-            obj = msg.loads(data)
+            obj = rec.loads(data)
         except DecodeError as err:
             self.fault(robot, "garbage", str(err)[:60])
             return
         try:
-            parsed = msg.PARSERS[stream](obj)
+            record = rec.RECORDS[stream].from_json(obj)
         except DecodeError as err:
             self.fault(robot, "bad fields", str(err))
             return
-        ra = self._robot(robot)
+        p = self._pipeline(robot)
         self._seen[robot] = now
-        if stream == "pose":
-            outs, skipped = ra.pose(parsed)
-            if skipped:
-                self.fault(robot, skipped)
-                return
-            if self.sink is not None:
-                self.sink.log_pose(robot, ra.sample, parsed.t_ns, parsed.xyz)
-            self._send(outs, log_time)
-        elif stream == "poses":
-            outs, faults, idx = ra.pose_batch(parsed)
-            for kind, n in faults.items():
-                if n:
-                    self.fault(robot, kind, count=n)
-            if self.sink is not None and idx.size:
-                first = ra.sample - idx.size + 1
-                for k, i in enumerate(idx.tolist()):
-                    self.sink.log_pose(robot, first + k, int(parsed.t_ns[i]), parsed.xyz[i])
-            self._send(outs, log_time)
-        elif stream == "transition":
-            if self.sink is not None:
-                self.sink.log_transition(robot, ra.sample, parsed.t_ns, parsed.behavior)
-        elif stream == "wrench":
-            if self.sink is not None:
-                self.sink.log_wrench(robot, ra.sample, parsed.t_ns, parsed.force, parsed.torque)
-        elif stream == "outcome":
-            self._send(ra.close_run(), log_time)
+        self._send(robot, p.push(record, log_time), log_time)
 
-    def _send(self, outs: list[Output], log_time: int) -> None:
-        for robot, stream, payload, sample in outs:
-            data = msg.dumps(payload)
-            self.outputs[stream] = self.outputs.get(stream, 0) + 1
-            if self.emit is not None:
-                self.emit(robot, stream, data, log_time, self._attachment)
-            if self.sink is not None and stream != "log":
-                if stream == "grammar":
-                    self.sink.log_symbol(
-                        robot,
-                        sample,
-                        msg.ns_from_stamp(payload["timestamp"]),
-                        payload["index"],
-                        payload["symbol"],
-                        payload["base"],
-                    )
-                else:
-                    self.sink.log_annotation(robot, sample, msg.parse_annotation(payload))
+    def _send(self, robot: str, events: list[Event], log_time: int) -> None:
+        """Every event to its outputs: zenoh/MCAP payloads, log lines, Rerun, fault counters."""
+        sink = self.sink
+        for sample, r in events:
+            kind = type(r)
+            if kind is rec.Pose:
+                if sink is not None:
+                    sink.log_pose(robot, sample, r.t_ns, r.xyz)
+            elif kind is rec.PoseBatch:
+                if sink is not None:
+                    for k, (t, xyz) in enumerate(zip(r.t_ns.tolist(), r.xyz.tolist(), strict=True)):
+                        sink.log_pose(robot, sample + k, t, xyz)
+            elif kind is rec.Symbol:
+                self._out(robot, r, log_time)
+                self._log(robot, r.t_ns, f"grammar #{r.index}: {r.symbol} {self._names[r.symbol]}", "DEBUG", log_time)
+                if sink is not None:
+                    sink.log_symbol(robot, sample, r.t_ns, r.index, r.symbol, r.base)
+            elif kind is rec.Annotation:
+                self._annotation(robot, sample, r, log_time)
+            elif kind is Fault:
+                if r.kind != "jump":  # bridged jumps are counted per robot (stats), not refused input
+                    self.fault(robot, r.kind, r.detail, r.count)
+            elif sink is not None and kind is rec.Transition:
+                sink.log_transition(robot, sample, r.t_ns, r.behavior)
+            elif sink is not None and kind is rec.Wrench:
+                sink.log_wrench(robot, sample, r.t_ns, r.force, r.torque)
+
+    def _annotation(self, robot: str, sample: int, a: rec.Annotation, log_time: int) -> None:
+        self._out(robot, a, log_time)
+        if self.sink is not None:
+            if a.final:
+                self.sink.log_final(robot, a.t_ns, sample, a)
+            else:
+                self.sink.log_annotation(robot, sample, a)
+        if a.final:
+            level = "WARNING" if a.outcome == "failure" else "INFO"
+            runs = self.robots[robot].runs
+            text = f"run {runs} ends: outcome {a.outcome} (p_failure {a.outcome_score:.2f})"
+            self._log(robot, a.t_ns, text, level, log_time)
+            self._said.pop(robot, None)
+            return
+        said = (a.behavior, a.outcome)
+        if said != self._said.get(robot):
+            self._said[robot] = said
+            text = f"behavior {a.behavior}, outcome {a.outcome} (p_failure {a.outcome_score:.2f})"
+            self._log(robot, a.t_ns, text, "INFO", log_time)
+
+    def _out(self, robot: str, record, log_time: int) -> None:
+        stream = record.STREAM
+        self.outputs[stream] = self.outputs.get(stream, 0) + 1
+        if self.emit is not None:
+            self.emit(robot, stream, rec.dumps(record.to_json()), log_time, self._attachment)
+
+    def _log(self, robot: str, t_ns: int, text: str, level: str, log_time: int) -> None:
+        self._out(robot, rec.Log(t_ns, text, level), log_time)
 
     # -- time ------------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> None:
@@ -323,21 +227,19 @@ class Analyzer:
         for robot, seen in list(self._seen.items()):
             if now - seen > self.idle:
                 del self._seen[robot]
-                self._send(self.robots[robot].close_run(), time.time_ns())
+                self._send(robot, self.robots[robot].flush(), time.time_ns())
 
     def close(self) -> None:
         """Close every open run (final annotations)."""
-        for ra in self.robots.values():
-            self._send(ra.close_run(), time.time_ns())
+        for robot, p in self.robots.items():
+            self._send(robot, p.flush(), time.time_ns())
 
     def stats(self) -> dict[str, Any]:
         faults: dict[str, dict[str, int]] = {}
         for (robot, kind), n in sorted(self.faults.items()):
             faults.setdefault(robot, {})[kind] = n
         return {
-            "robots": {
-                r: {"runs": a.runs, "poses": a.poses, "symbols": a.symbols} for r, a in sorted(self.robots.items())
-            },
+            "robots": {r: p.stats() for r, p in sorted(self.robots.items())},
             "outputs": dict(self.outputs),
             "faults": faults,
         }
@@ -345,8 +247,6 @@ class Analyzer:
 
 def shard_of(robot: str, n: int) -> int:
     """Stable shard of a robot name (CRC-32, the same on every machine and Python run)."""
-    import zlib
-
     return zlib.crc32(robot.encode()) % n
 
 
@@ -357,18 +257,148 @@ def shard_filter(spec: str) -> Callable[[str], bool]:
         if not 0 <= i < n:
             raise ValueError
     except ValueError:
-        raise ValueError(f"--shard expects I/N with 0 <= I < N, not {spec!r}") from None
+        raise UsageError(f"--shard expects I/N with 0 <= I < N (e.g. 0/2), not {spec!r}") from None
     return lambda robot: shard_of(robot, n) == i
 
 
 def mcap_inputs(paths: Sequence[str | os.PathLike], rename: str | None = None, ros=None):
     """Input messages of recordings, merged in log-time order, with the fleet's robot names:
     yields ``(key, data, log_time)``. Several recordings play as several robots, as in replay."""
-    from recorders.replay import fleet_plan
+    from pagstream.recorders.replay import fleet_plan
 
     plan = fleet_plan(paths, rename, ros)
     streams = []
     for i, (_, robot, items) in enumerate(plan):
-        streams.append([(t, i, k, msg.key(robot, s), d) for k, (t, s, d) in enumerate(items)])
+        streams.append([(t, i, k, rec.key(robot, s), d) for k, (t, s, d) in enumerate(items)])
     for t, _, _, key, data in heapq.merge(*streams):
         yield key, data, t
+
+
+class _Outputs:
+    """The analyze command's sinks: zenoh publishers, an MCAP writer, a Rerun sink (each optional)."""
+
+    def __init__(self, a, session, classifier_behaviors: list[str]):
+        self.session = session
+        self.publishers = self.writer = self.sink = None
+        if session is not None:
+            from pagstream.recorders.zenoh_io import Publishers
+
+            self.publishers = Publishers(session)
+        if a.record:
+            from pagstream.errors import OutputError
+            from pagstream.recorders.mcap_io import McapRecordWriter
+
+            try:
+                self.writer = McapRecordWriter(a.record, chunk_size=4 * 1024 * 1024)
+            except OSError as err:
+                raise OutputError(f"{a.record}: cannot write ({err.strerror or err})") from None
+        if a.rerun:
+            from pagstream.codemap import behavior_palette
+
+            from .rerun_sink import RerunSink, RerunTarget, open_stream
+
+            targets = [RerunTarget.parse(s) for s in a.rerun]
+            if any(t.kind == "serve-web" for t in targets):
+                raise UsageError("analyze --rerun takes save:, connect: or spawn (serve-web is review's)")
+            self.sink = RerunSink(open_stream(targets, f"analyze-{int(time.time())}"))
+            self.sink.palette.update(behavior_palette(classifier_behaviors))
+
+    def emit(self, robot: str, stream: str, data: bytes, log_time: int, attachment=None) -> None:
+        key = rec.key(robot, stream)
+        if self.publishers is not None:
+            self.publishers.put(key, data, attachment)
+        if self.writer is not None:
+            self.writer.write_key(key, data, log_time)
+
+    def close(self) -> None:
+        for part in (self.writer, self.sink, self.publishers):
+            if part is not None:
+                part.close()
+
+
+def serve(a, models: dict | None, encoder: str, base: int, step: float) -> int:
+    """``pagstream analyze``: live from zenoh, or from ``--mcap`` recordings; prints the counters."""
+    import json
+    import sys
+
+    from pagstream.encoders import load_kernels
+    from pagstream.recorders.commands import stop_event
+
+    stop = stop_event()
+    session = None
+    if not a.mcap or a.connect or a.listen or a.zenoh_config:
+        from pagstream.recorders.zenoh_io import open_session
+
+        session = open_session(a)
+    try:
+        behaviors = list(models["behavior"].tracker.states_) if models and "behavior" in models else []
+        out = _Outputs(a, session, behaviors)
+        an = Analyzer(
+            encoder=encoder, base=base, step=step, models=models, emit=out.emit,
+            record=out.writer.write_key if out.writer is not None else None, sink=out.sink, robots=a.robots,
+            idle=a.idle, accept=shard_filter(a.shard) if a.shard else None,
+        )  # fmt: skip
+        load_kernels()  # before the first pose arrives
+        try:
+            if a.mcap:
+                for key, data, log_time in mcap_inputs(_paths(a.mcap), a.robot, _ros_options(a)):
+                    an.handle(key, data, log_time)
+                    if stop.is_set():
+                        break
+            else:
+                _serve_zenoh(a, session, an, out, stop)
+        finally:
+            an.close()
+            out.close()
+    finally:
+        if session is not None:
+            session.close()
+    stats = an.stats()
+    if out.publishers is not None:
+        stats["zenoh_outputs"] = {"sent": out.publishers.sent}
+    print(json.dumps({"stats": stats}), file=sys.stdout)
+    return 0
+
+
+def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop) -> None:
+    """Take samples in zenoh's callback; close idle runs, print stats and flush the MCAP file here."""
+    import json
+    import sys
+    import threading
+
+    import zenoh
+
+    lock = threading.Lock()  # zenoh calls back from its own threads; ticks run here
+
+    def on_sample(s: zenoh.Sample) -> None:
+        with lock:
+            an.handle(str(s.key_expr), s.payload.to_bytes(), attachment=s.attachment)
+
+    sub = session.declare_subscriber(f"pag/{a.robots or '*'}/*", on_sample, allowed_origin=zenoh.Locality.REMOTE)
+    print("analyzing pag/<robot>/{pose,poses,transition,wrench,outcome}", file=sys.stderr, flush=True)
+    t_end = None if a.duration is None else time.monotonic() + a.duration
+    last_stats = last_flush = time.monotonic()
+    while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end):
+        now = time.monotonic()
+        with lock:
+            an.tick(now)
+            if a.stats and now - last_stats >= a.stats:
+                last_stats = now
+                print(f"stats {json.dumps(an.stats())}", file=sys.stderr, flush=True)
+            if out.writer is not None and now - last_flush >= 0.5:
+                out.writer.flush()
+                last_flush = now
+    sub.undeclare()
+    lock.acquire()  # a callback still running finishes first
+
+
+def _paths(recordings):
+    from pagstream.recorders.sources import recording_paths
+
+    return recording_paths(recordings)
+
+
+def _ros_options(a):
+    from pagstream.recorders.ros import RosOptions
+
+    return RosOptions.from_args(a)

@@ -25,9 +25,10 @@ import skops.io as sio
 
 import pagstream
 from pagstream.errors import ModelError
+from pagstream.recordings import MODELS
 from pagstream.training import TaskModel
 
-__all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "model_encoding", "DEFAULT_MODELS"]
+__all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "DEFAULT_MODELS"]
 
 FORMAT = "pagstream-model/1"
 TRUSTED = [
@@ -38,7 +39,7 @@ TRUSTED = [
     "pagstream.classifiers.BehaviorTracker",
     "pagstream.classifiers.OutcomeScorer",
 ]
-DEFAULT_MODELS = Path(__file__).resolve().parents[1] / "recordings" / "models"
+DEFAULT_MODELS = MODELS
 _FEATURES = {
     "behavior": "segment grammar, edit-distance 1-NN, extras: duration_s, path_m, start_m (weight by CV)",
     "outcome": "whole-run grammar, symbol frequencies in 8 equal parts of the path, linear SVM",
@@ -150,9 +151,3 @@ def load_models(paths: list[str | os.PathLike] | None = None) -> dict[str, TaskM
     if len(encs) > 1:
         raise ModelError(f"models disagree on encoder/base/step: {sorted(encs)}")
     return out
-
-
-def model_encoding(models: dict[str, TaskModel]) -> tuple[str, int, float]:
-    """``(encoder, base, step)`` the models were trained on (they share one encoding)."""
-    m = next(iter(models.values()))
-    return m.encoder.lower(), m.base, m.step

@@ -1,4 +1,5 @@
-"""Offline analysis of recordings: the grammar of each run and of each behavior segment."""
+"""Recordings through the pipeline, offline: each run's grammar (and annotations), printed, as
+JSON, or written back into a copy of the recording."""
 
 from __future__ import annotations
 
@@ -7,44 +8,64 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from pagstream import messages as msg
+from pagstream import records as rec
+from pagstream.classifiers import RollingClassifier
 from pagstream.encoders import DEFAULT_STEP, Grammar
+from pagstream.errors import OutputError
+from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
+from pagstream.recorders.mcap_io import McapRecordWriter, iter_messages, read_metadata
+from pagstream.recorders.sources import read_runs
 from pagstream.run import Run, segment_grammar
-from recorders.mcap_io import McapRecordWriter, iter_messages, read_metadata, read_runs
 
-__all__ = ["EncodedRun", "encode_runs", "encoded_to_json", "format_encoded", "write_with_grammar"]
+__all__ = ["AnalyzedRun", "analyze_recordings", "encoded_to_json", "format_encoded", "write_with_grammar"]
 
 
 @dataclass
-class EncodedRun:
+class AnalyzedRun:
+    """One run of a recording and what the pipeline made of it."""
+
     path: str
     run: Run
-    encoder: str
+    encoder: str  # "FF" or "AFF"
     base: int
     step: float
-    grammar: Grammar
-    stats: dict[str, int]
+    result: RunResult
+
+    @property
+    def grammar(self) -> Grammar:
+        return self.result.grammar
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Poses given and accepted, the count of each kind refused, and the jumps bridged."""
+        faults = {("jumps" if k == "jump" else k): v for k, v in self.result.faults.items()}
+        return {"samples": int(self.run.t.size), "accepted": int(self.result.sample.size), "jumps": 0, **faults}
 
     def segments(self) -> list[tuple[str, int, list[int]]]:
         return [(b, t0, s.tolist()) for b, t0, s in segment_grammar(self.grammar, self.run.transitions)]
 
 
-def encode_runs(
-    paths: list[str | os.PathLike], encoder: str = "aff", base: int = 19, step: float = DEFAULT_STEP, ros=None
-) -> list[EncodedRun]:
-    """Every run of every recording, encoded."""
-    from pagstream.encoders import make_encoder
-
+def analyze_recordings(
+    paths: list[str | os.PathLike],
+    encoder: str = "aff",
+    base: int = 19,
+    step: float = DEFAULT_STEP,
+    *,
+    models: dict | None = None,
+    ros=None,
+) -> list[AnalyzedRun]:
+    """Every run of every recording through a fresh pipeline (with the rolling classifier when
+    ``models`` are given)."""
     out = []
     for p in paths:
         for run in read_runs(p, ros):
-            enc = make_encoder(encoder, base, step)
-            g = Grammar.concat([enc.push(run.t, run.xyz), enc.flush()])
-            out.append(EncodedRun(os.fspath(p), run, enc.name, base, step, g, enc.run_stats))
+            rc = RollingClassifier.from_models(models) if models else None
+            pipe = RobotPipeline(encoder, base, step, classifier=rc)
+            out.append(AnalyzedRun(os.fspath(p), run, pipe._name, base, step, analyze_run(run, pipe)))
     return out
 
 
-def encoded_to_json(e: EncodedRun) -> dict:
+def encoded_to_json(e: AnalyzedRun) -> dict:
     return {
         "file": e.path,
         "robot": e.run.robot,
@@ -63,15 +84,15 @@ def encoded_to_json(e: EncodedRun) -> dict:
     }
 
 
-def format_encoded(e: EncodedRun) -> str:
+def format_encoded(e: AnalyzedRun) -> str:
     """Human-readable grammar: one line per behavior segment."""
     head = (
         f"{e.run.run_id} ({e.run.robot}, {e.run.source or 'unknown set'}, outcome {e.run.outcome or '?'}): "
         f"{e.encoder}/DCC{e.base}, step {e.step * 1000:g} mm, {e.grammar.symbol.size} symbols"
     )
-    skipped = {k: v for k, v in e.stats.items() if k in ("nonfinite", "backwards", "jumps") and v}
+    skipped = {k: v for k, v in e.stats.items() if k not in ("samples", "accepted") and v}
     if skipped:
-        head += " (" + ", ".join(f"{v} {k}" for k, v in skipped.items()) + ")"
+        head += " (" + ", ".join(f"{v} {k}" for k, v in sorted(skipped.items())) + ")"
     t_first = int(e.run.t[0]) if e.run.t.size else 0
     lines = [head]
     segs = e.segments() or [("(whole run)", t_first, e.grammar.symbol.tolist())]
@@ -82,17 +103,28 @@ def format_encoded(e: EncodedRun) -> str:
     return "\n".join(lines)
 
 
-def write_with_grammar(e: EncodedRun, out: str | os.PathLike) -> dict[str, int]:
+def write_with_grammar(e: AnalyzedRun, out: str | os.PathLike) -> dict[str, int]:
     """A copy of the recording with ``/pag/<robot>/grammar`` added (time = completing sample's)."""
     src = [(m.log_time, 0, i, m.topic, m.schema, m.data) for i, m in enumerate(iter_messages(e.path))]
-    grammar_topic = msg.topic(e.run.robot, "grammar")
+    grammar_topic = rec.topic(e.run.robot, "grammar")
     src = [s for s in src if s[3] != grammar_topic]
     gram = [
-        (int(t), 1, i, grammar_topic, "pag.Symbol", msg.dumps(msg.symbol_payload(t, i, s, e.encoder, e.base)))
+        (
+            int(t),
+            1,
+            i,
+            grammar_topic,
+            rec.Symbol.SCHEMA_NAME,
+            rec.dumps(rec.Symbol(t, i, s, e.encoder, e.base).to_json()),
+        )
         for i, (s, t) in enumerate(zip(e.grammar.symbol.tolist(), e.grammar.time.tolist(), strict=True))
     ]
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    with McapRecordWriter(out) as w:
+    try:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        w = McapRecordWriter(out)
+    except OSError as err:
+        raise OutputError(f"{os.fspath(out)}: cannot write ({err.strerror or err})") from None
+    with w:
         for t, _, _, topic, schema, data in heapq.merge(src, gram):
             w.write_raw(topic, schema, data, t)
         for name, values in read_metadata(e.path):

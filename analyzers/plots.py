@@ -14,14 +14,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .rerun_sink import codemap_image  # noqa: E402
+from pagstream.codemap import codemap_image, codemap_order  # noqa: E402
 
-__all__ = ["plot_codemap", "plot_confusion", "plot_accuracy_vs_k"]
+__all__ = ["plot_codemap", "plot_confusion", "plot_accuracy_vs_k", "evaluation_plots"]
 
 
 def plot_codemap(rows: Sequence[np.ndarray], labels: Sequence[str], outcomes: Sequence[str], base: int, path) -> Path:
     """The paper's Fig. 5: one row per run, one column per symbol, colour = symbol, grouped by outcome."""
-    order = sorted(range(len(rows)), key=lambda i: (outcomes[i] != "success", outcomes[i], labels[i]))
+    order = codemap_order(outcomes, [""] * len(rows), labels)
     img = codemap_image([rows[i] for i in order], base)
     h = max(3.0, 0.22 * len(rows) + 1.2)
     fig, ax = plt.subplots(figsize=(12, h), dpi=100)
@@ -91,3 +91,28 @@ def _save(fig, path) -> Path:
     fig.savefig(p)
     plt.close(fig)
     return p
+
+
+def evaluation_plots(paths, out: dict[str, Any], folder: Path, encoder: str, base: int, step: float) -> list[Path]:
+    """PNGs of an evaluation: the recordings' codemap, and whatever the evaluation ``out`` holds
+    (confusion matrices of ``models``, accuracy against k of ``protocol``)."""
+    from .evaluate import load_labelled
+
+    runs = load_labelled(paths, encoder, base, step)
+    made = [
+        plot_codemap(
+            [r.grammar.symbol for r in runs],
+            [r.run.run_id for r in runs],
+            [r.run.outcome or "?" for r in runs],
+            base,
+            folder / "codemap.png",
+        )
+    ]
+    for task, res in out.get("models", {}).items():
+        if "confusion" in res:
+            title = f"{task}: accuracy {res['accuracy']:.1%}, balanced {res['balanced_accuracy']:.1%} (n={res['n']})"
+            made.append(plot_confusion(res["labels"], res["confusion"], title, folder / f"confusion-{task}.png"))
+    if "protocol" in out:
+        for task in ("behavior", "outcome"):
+            made.append(plot_accuracy_vs_k(out["protocol"]["rows"], task, folder / f"accuracy-vs-k-{task}.png"))
+    return made

@@ -8,87 +8,35 @@ logged as a warning once per kind and never raised: visualisation must not stop 
 from __future__ import annotations
 
 import logging
-import re
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pagstream import messages as msg
+from pagstream import records as rec
+from pagstream.codemap import behavior_colors, behavior_palette, codemap_image
 from pagstream.dcc import dcc_names, p_from_size
 from pagstream.encoders import Grammar
+from pagstream.errors import OutputError, UsageError
+from pagstream.pipeline import RunResult
 from pagstream.run import Run, behavior_at
 
-__all__ = [
-    "APPLICATION_ID",
-    "BEHAVIOR_COLORS",
-    "entity_name",
-    "symbol_palette",
-    "codemap_image",
-    "default_blueprint",
-    "AnnotationColumns",
-    "RerunSink",
-]
+__all__ = ["APPLICATION_ID", "entity_name", "default_blueprint", "RerunSink", "RerunTarget", "open_stream"]
 
 log = logging.getLogger(__name__)
 
 APPLICATION_ID = "pagstream"
-BEHAVIOR_COLORS = {
-    "approach": (31, 119, 180),
-    "rotation": (255, 127, 14),
-    "insertion": (44, 160, 44),
-    "mating": (214, 39, 40),
-    "": (150, 150, 150),
-}
-_OTHER = (148, 103, 189)
 _WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
-_ENTITY_RE = re.compile(r"[^A-Za-z0-9_.-]")
 
 
 def entity_name(name: str) -> str:
-    """An entity path part for a robot or run name: characters other than ``[A-Za-z0-9_.-]`` become ``_``."""
-    return _ENTITY_RE.sub("_", name) or "_"
-
-
-def behavior_colors(behaviors: Sequence[str]) -> np.ndarray:
-    """RGB (n, 3) uint8 for behavior names; unknown names share one colour."""
-    lut = {b: BEHAVIOR_COLORS.get(b, _OTHER) for b in set(behaviors)}
-    return np.array([lut[b] for b in behaviors], dtype=np.uint8).reshape(-1, 3)
-
-
-def symbol_palette(base: int) -> np.ndarray:
-    """RGB (base, 3) uint8: row 0 (null / padding) black, row 1 (t, straight on) light grey, turns in hues."""
-    k = int(base)
-    pal = np.zeros((k, 3), dtype=np.uint8)
-    pal[1] = (215, 215, 215)
-    n = k - 2
-    hues = (np.arange(n) * 0.618033988749895) % 1.0  # golden-ratio hues: neighbours differ
-    sat = np.where(np.arange(n) % 2 == 0, 0.85, 0.6)
-    val = np.where(np.arange(n) % 3 == 0, 0.95, 0.75)
-    h6 = hues * 6
-    i = np.floor(h6).astype(int) % 6
-    f = h6 - np.floor(h6)
-    p, q, t = val * (1 - sat), val * (1 - f * sat), val * (1 - (1 - f) * sat)
-    rgb = np.choose(
-        i[:, None].repeat(3, 1),
-        [np.c_[val, t, p], np.c_[q, val, p], np.c_[p, val, t], np.c_[p, q, val], np.c_[t, p, val], np.c_[val, p, q]],
-    )
-    pal[2:] = np.round(rgb * 255).astype(np.uint8)
-    return pal
-
-
-def codemap_image(rows: Sequence[np.ndarray], base: int) -> np.ndarray:
-    """The paper's colour-coded map: (runs, longest grammar, 3) uint8, one row per run, black padding."""
-    width = max((len(r) for r in rows), default=0) or 1
-    pal = symbol_palette(base)
-    ids = np.zeros((len(rows), width), dtype=np.int64)
-    for i, r in enumerate(rows):
-        ids[i, : len(r)] = r
-    return pal[ids]
+    """An entity path part for a robot or run name (the robot-name rule: other characters become ``_``)."""
+    return rec.robot_name(name)
 
 
 def default_blueprint(entities: Sequence[str]) -> rrb.Blueprint:
@@ -134,18 +82,6 @@ def default_blueprint(entities: Sequence[str]) -> rrb.Blueprint:
 
 
 @dataclass
-class AnnotationColumns:
-    """The rolling classifier's output for one run, one row per annotation (at a sample)."""
-
-    sample: np.ndarray  # (m,) index of the pose sample the annotation belongs to
-    t_ns: np.ndarray  # (m,) int64
-    behavior: list[str]
-    behavior_scores: dict[str, np.ndarray]  # name -> (m,)
-    outcome: list[str]
-    outcome_score: np.ndarray  # (m,)
-
-
-@dataclass
 class _RowBuffer:
     kind: str
     started: float
@@ -187,6 +123,7 @@ class RerunSink:
         self.warnings: dict[str, int] = {}
         self._live_behavior: dict[str, str] = {}
         self._live_predicted: dict[str, str] = {}
+        self.palette: dict[str, tuple[int, int, int]] = behavior_palette([])
 
     @contextmanager
     def _guard(self, kind: str) -> Iterator[None]:
@@ -203,59 +140,70 @@ class RerunSink:
         self,
         entity: str,
         run: Run,
-        grammar: Grammar | None = None,
+        result: RunResult,
         *,
         encoder: str = "AFF",
         base: int = 19,
-        annotations: AnnotationColumns | None = None,
+        palette: dict | None = None,
     ) -> None:
-        """A whole recorded run: trajectory, position, wrench, transitions, grammar, annotations."""
+        """A whole recorded run: accepted poses (trajectory, position), wrench, true transitions,
+        grammar, annotations and the final call, from the pipeline's ``result``."""
         root = f"robots/{entity}"
-        n = run.t.shape[0]
-        seq = np.arange(n, dtype=np.int64)
-        idx = _times(seq, run.t)
+        idx = _times(result.sample, result.t_ns)
         if run.transitions:
-            truth = list(behavior_at(run.t, run.transitions))
-        elif annotations is not None and len(annotations.behavior):
-            pos = np.searchsorted(annotations.sample, seq, side="right") - 1
-            names = np.array([""] + list(annotations.behavior), dtype=object)
+            truth = list(behavior_at(result.t_ns, run.transitions))
+        elif result.annotations:
+            pos = np.searchsorted(result.annotation_sample, result.sample, side="right") - 1
+            names = np.array([""] + [a.behavior for a in result.annotations], dtype=object)
             truth = list(names[pos + 1])
         else:
-            truth = [""] * n
+            truth = [""] * result.sample.size
+        n = result.sample.size
         with self._guard("trajectory"):
+            colors = behavior_colors(truth, palette)
             self.rec.send_columns(
                 f"{root}/trajectory",
                 indexes=idx,
-                columns=rr.Points3D.columns(positions=run.xyz, colors=behavior_colors(truth), radii=np.full(n, 0.0008)),
+                columns=rr.Points3D.columns(positions=result.xyz, colors=colors, radii=np.full(n, 0.0008)),
             )
         with self._guard("position"):
             for k, axis in enumerate("xyz"):
                 self.rec.send_columns(
-                    f"{root}/position/{axis}", indexes=idx, columns=rr.Scalars.columns(scalars=run.xyz[:, k])
+                    f"{root}/position/{axis}", indexes=idx, columns=rr.Scalars.columns(scalars=result.xyz[:, k])
                 )
-        if run.wrench is not None and run.wrench_t is not None and run.wrench_t.size:
+        self._log_recorded_inputs(root, run, result)
+        if result.grammar.symbol.size:
+            self.log_grammar(entity, result.grammar, encoder=encoder, base=base)
+        if result.annotations:
+            self.log_annotations(entity, result.annotations, result.annotation_sample)
+        if result.final is not None:
+            self.log_final(entity, result.final.t_ns, int(result.sample[-1]) if n else 0, result.final)
+        self._log_info(root, run, result, encoder, base)
+
+    def _log_recorded_inputs(self, root: str, run: Run, result: RunResult) -> None:
+        """The wrench and the true transitions, each at the sample of the pose it came with."""
+        n = result.sample.size
+        if run.wrench is not None and run.wrench_t is not None and run.wrench_t.size and n:
             with self._guard("wrench"):
-                ws = np.clip(np.searchsorted(run.t, run.wrench_t, side="right") - 1, 0, max(n - 1, 0))
-                widx = _times(ws, run.wrench_t)
+                at = np.clip(np.searchsorted(result.t_ns, run.wrench_t, side="right") - 1, 0, n - 1)
+                widx = _times(result.sample[at], run.wrench_t)
                 for k, name in enumerate(_WRENCH):
                     self.rec.send_columns(
                         f"{root}/wrench/{name}", indexes=widx, columns=rr.Scalars.columns(scalars=run.wrench[:, k])
                     )
-        if run.transitions:
+        if run.transitions and n:
             with self._guard("transitions"):
                 tt = np.array([t for t, _ in run.transitions], dtype=np.int64)
-                ts = np.clip(np.searchsorted(run.t, tt, side="left"), 0, max(n - 1, 0))
+                at = np.clip(np.searchsorted(result.t_ns, tt, side="left"), 0, n - 1)
                 self.rec.send_columns(
                     f"{root}/behavior/truth",
-                    indexes=_times(ts, tt),
+                    indexes=_times(result.sample[at], tt),
                     columns=rr.TextLog.columns(
                         text=[f"{b} starts" for _, b in run.transitions], level=["INFO"] * len(tt)
                     ),
                 )
-        if grammar is not None and grammar.symbol.size:
-            self.log_grammar(entity, grammar, encoder=encoder, base=base)
-        if annotations is not None and annotations.sample.size:
-            self.log_annotations(entity, annotations)
+
+    def _log_info(self, root: str, run: Run, result: RunResult, encoder: str, base: int) -> None:
         with self._guard("run info"):
             facts = {
                 "robot": run.robot,
@@ -263,9 +211,11 @@ class RerunSink:
                 "source": run.source,
                 "outcome": run.outcome,
                 "kind": run.kind,
+                "encoder": encoder,
+                "base": str(base),
+                "symbols": str(result.grammar.symbol.size),
+                "refused poses": ", ".join(f"{v} {k}" for k, v in sorted(result.faults.items())),
             }
-            if grammar is not None:
-                facts.update(encoder=encoder, base=str(base), symbols=str(grammar.symbol.size))
             doc = "\n".join(f"- **{k}**: {v}" for k, v in facts.items() if v)
             self.rec.log(f"{root}/info", rr.TextDocument(doc, media_type="text/markdown"), static=True)
 
@@ -285,40 +235,44 @@ class RerunSink:
                 columns=rr.TextLog.columns(text=text, level=["DEBUG"] * len(text)),
             )
 
-    def log_annotations(self, entity: str, ann: AnnotationColumns) -> None:
+    def log_annotations(self, entity: str, anns: Sequence[rec.Annotation], samples: np.ndarray) -> None:
         """Behavior and outcome scores as series; predicted behavior/outcome as text when they change."""
         root = f"robots/{entity}"
-        idx = _times(ann.sample, ann.t_ns)
+        t_ns = np.array([a.t_ns for a in anns], dtype=np.int64)
+        idx = _times(samples, t_ns)
         with self._guard("annotations"):
-            for name, scores in ann.behavior_scores.items():
+            for name in anns[0].behavior_scores:
+                scores = np.array([a.behavior_scores.get(name, 0.0) for a in anns], float)
                 self.rec.send_columns(
                     f"{root}/behavior/score/{entity_name(name)}",
                     indexes=idx,
-                    columns=rr.Scalars.columns(scalars=np.asarray(scores, float)),
+                    columns=rr.Scalars.columns(scalars=scores),
                 )
+            outcome_score = np.array([a.outcome_score for a in anns], float)
             self.rec.send_columns(
-                f"{root}/outcome/score", indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(ann.outcome_score))
+                f"{root}/outcome/score", indexes=idx, columns=rr.Scalars.columns(scalars=outcome_score)
             )
-            for path, values in (("behavior/predicted", ann.behavior), ("outcome/predicted", ann.outcome)):
-                vals = list(values)
-                change = [i for i in range(len(vals)) if i == 0 or vals[i] != vals[i - 1]]
-                if change:
-                    ci = np.array(change)
-                    self.rec.send_columns(
-                        f"{root}/{path}",
-                        indexes=_times(ann.sample[ci], ann.t_ns[ci]),
-                        columns=rr.TextLog.columns(text=[vals[i] for i in change], level=["INFO"] * len(change)),
-                    )
+            for path, values in (
+                ("behavior/predicted", [a.behavior for a in anns]),
+                ("outcome/predicted", [a.outcome for a in anns]),
+            ):
+                change = [i for i in range(len(values)) if i == 0 or values[i] != values[i - 1]]
+                ci = np.array(change)
+                self.rec.send_columns(
+                    f"{root}/{path}",
+                    indexes=_times(samples[ci], t_ns[ci]),
+                    columns=rr.TextLog.columns(text=[values[i] for i in change], level=["INFO"] * len(change)),
+                )
 
-    def log_final(self, entity: str, t_ns: int, sample: int, final: dict) -> None:
+    def log_final(self, entity: str, t_ns: int, sample: int, final: rec.Annotation) -> None:
         """The run's final outcome call, at its last sample."""
         with self._guard("annotations"):
             self.rec.send_columns(
                 f"robots/{entity}/outcome/predicted",
                 indexes=_times(np.array([sample]), np.array([t_ns])),
                 columns=rr.TextLog.columns(
-                    text=[f"final: {final['outcome']} (p_failure {final['outcome_score']:.2f})"],
-                    level=["WARN" if final["outcome"] == "failure" else "INFO"],
+                    text=[f"final: {final.outcome} (p_failure {final.outcome_score:.2f})"],
+                    level=["WARN" if final.outcome == "failure" else "INFO"],
                 ),
             )
 
@@ -372,7 +326,10 @@ class RerunSink:
         root = f"robots/{entity}"
         b = self._live_predicted.get(entity) or self._live_behavior.get(entity, "")
         x, y, z = (float(v) for v in xyz)
-        self._row(f"{root}/trajectory", "points", sample, t_ns, (x, y, z), BEHAVIOR_COLORS.get(b, _OTHER))
+        color = self.palette.get(b)
+        if color is None:  # a behavior first seen live: the palette grows, earlier colours stay
+            color = self.palette[b] = behavior_palette([*self.palette, b]).get(b, (150, 150, 150))
+        self._row(f"{root}/trajectory", "points", sample, t_ns, (x, y, z), color)
         for axis, v in (("x", x), ("y", y), ("z", z)):
             self._row(f"{root}/position/{axis}", "scalars", sample, t_ns, v)
 
@@ -391,7 +348,7 @@ class RerunSink:
             self._row(f"robots/{entity}/grammar/symbol", "scalars", sample, t_ns, float(symbol))
             self._row(f"robots/{entity}/grammar/text", "text", sample, t_ns, f"#{index} {symbol} {name}", "DEBUG")
 
-    def log_annotation(self, entity: str, sample: int, a: msg.Annotation) -> None:
+    def log_annotation(self, entity: str, sample: int, a: rec.Annotation) -> None:
         """Scores as series; predicted behavior and outcome as text when they change."""
         root = f"robots/{entity}"
         for name, v in a.behavior_scores.items():
@@ -412,3 +369,53 @@ class RerunSink:
             self.rec.flush(timeout_sec=self.flush_timeout)
         with self._guard("disconnect"):
             self.rec.disconnect()
+
+
+RERUN_TARGETS = ("save:FILE.rrd", "connect[:URL]", "spawn", "serve-web:PORT")
+
+
+@dataclass(frozen=True)
+class RerunTarget:
+    """Where a command logs to Rerun: ``save`` (a file), ``connect`` (a running viewer, by URL),
+    ``spawn`` (a native viewer) or ``serve-web`` (the web viewer on 127.0.0.1, by port)."""
+
+    kind: str
+    arg: str | None = None
+
+    @classmethod
+    def parse(cls, spec: str) -> RerunTarget:
+        """From ``--rerun SPEC``; UsageError naming the accepted forms."""
+        kind, _, arg = spec.partition(":")
+        if kind == "save" and arg:
+            return cls("save", arg)
+        if kind == "connect":
+            return cls("connect", arg or None)
+        if kind == "spawn" and not arg:
+            return cls("spawn")
+        if kind == "serve-web" and arg.isdigit() and 0 < int(arg) < 65536:
+            return cls("serve-web", arg)
+        raise UsageError(f"--rerun expects one of {', '.join(RERUN_TARGETS)}, not {spec!r}")
+
+
+def open_stream(
+    targets: Sequence[RerunTarget], recording_id: str, blueprint: rrb.Blueprint | None = None
+) -> rr.RecordingStream:
+    """One RecordingStream that sends to every target (files, viewers by URL, a spawned viewer).
+    ``serve-web`` targets are the caller's (they need a file to serve)."""
+    rec_ = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    sinks = []
+    for t in targets:
+        if t.kind == "save":
+            try:
+                Path(t.arg).parent.mkdir(parents=True, exist_ok=True)
+                Path(t.arg).touch()
+            except OSError as err:
+                raise OutputError(f"{t.arg}: cannot write ({err.strerror or err})") from None
+            sinks.append(rr.FileSink(t.arg))
+        elif t.kind == "connect":
+            sinks.append(rr.GrpcSink(t.arg) if t.arg else rr.GrpcSink())
+    if sinks:
+        rec_.set_sinks(*sinks, default_blueprint=blueprint)
+    if any(t.kind == "spawn" for t in targets):
+        rec_.spawn(default_blueprint=blueprint)
+    return rec_

@@ -1,8 +1,10 @@
 """pagstream: position-based action grammar for robot contact tasks, as the samples arrive.
 
-The core is pure computation (numpy in, numpy out): DCC bases, Frenet-frame encoders, behavior
-segments and message payloads. Adapters for MCAP, zenoh and Rerun live in ``recorders`` and
-``analyzers`` and are never imported from here.
+The core (this package's own modules) is pure computation, numpy in and numpy out: DCC bases,
+Frenet-frame encoders, stream records, the per-robot pipeline, features and classifiers. The
+adapters live in ``pagstream.recorders`` (sources and sinks of records: MCAP, zenoh, ROS, HIRO)
+and ``pagstream.analyzers`` (what drives the pipeline: live analysis, review, evaluation, bench);
+nothing here imports them, nor zenoh, mcap or rerun.
 """
 
 from .dcc import alpha as alpha
@@ -21,7 +23,19 @@ from .errors import DecodeError as DecodeError
 from .errors import EncodingError as EncodingError
 from .errors import InputError as InputError
 from .errors import ModelError as ModelError
+from .errors import OutputError as OutputError
 from .errors import PagstreamError as PagstreamError
+from .errors import UsageError as UsageError
+from .pipeline import Event as Event
+from .pipeline import Fault as Fault
+from .pipeline import RobotPipeline as RobotPipeline
+from .records import Annotation as Annotation
+from .records import Outcome as Outcome
+from .records import Pose as Pose
+from .records import PoseBatch as PoseBatch
+from .records import Symbol as Symbol
+from .records import Transition as Transition
+from .records import Wrench as Wrench
 from .run import Run as Run
 from .run import behavior_at as behavior_at
 from .run import quaternion_from_rpy as quaternion_from_rpy

@@ -23,7 +23,9 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
 from .dataset import EXTRAS
+from .errors import EncodingError, ModelError
 from .features import EditDistanceClassifier, PhaseCounts, PhaseHistogram, pad_grammars
+from .records import Annotation
 
 __all__ = [
     "make_behavior_model",
@@ -33,7 +35,7 @@ __all__ = [
     "BehaviorTracker",
     "OutcomeScorer",
     "RollingClassifier",
-    "Annotation",
+    "sigmoid",
 ]
 
 
@@ -192,27 +194,34 @@ class OutcomeScorer(_LinearCache):
         """P(failure) from the first step's output for one prefix (shape (n_features,))."""
         mean, scale, coef, intercept = self._linear(self.model, start=1)
         z = float(((features - mean) / scale) @ coef[0] + intercept[0])
-        p_last = 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0
+        p_last = sigmoid(z)
         return p_last if self.model.classes_[-1] == "failure" else 1.0 - p_last
 
     def phase_counts(self) -> PhaseCounts:
         """The incremental equivalent of the first step (a plain ``PhaseHistogram``), for streaming."""
         first = self.model[0]
         if type(first) is not PhaseHistogram or first.n_extra != 0:
-            raise ValueError(f"the prefix model must start with a PhaseHistogram without extras, not {first!r}")
+            raise ModelError(f"the prefix model must start with a PhaseHistogram without extras, not {first!r}")
         return PhaseCounts(first.n_phases, first.n_symbols)
 
 
-class Annotation(dict):
-    """What the rolling classifier says after a symbol: behavior, behavior_scores, outcome, outcome_score."""
+def sigmoid(z: float) -> float:
+    """1 / (1 + e^-z), without overflow for large |z|."""
+    if z >= 0:
+        return 1.0 / (1.0 + math.exp(-z))
+    e = math.exp(z) if z > -745 else 0.0
+    return e / (1.0 + e)
 
 
 class RollingClassifier:
-    """Streaming behavior and outcome: ``push(symbol, t_ns)`` after every symbol, ``flush()`` at the end.
+    """Streaming behavior and outcome: ``push(symbols, t_ns)`` after symbols arrive, ``flush()`` at the end.
 
-    Memory per run is bounded by ``max_symbols`` (the grammar so far, kept for the outcome) and the
-    window; the transition stream is never used. ``flush`` returns the final annotation, whose
-    outcome is the whole-run model's prediction, and resets the state for the next run.
+    ``push`` takes one symbol (ints) or a chunk (1D arrays) and returns one ``Annotation`` per
+    symbol; any chunking gives the same annotations, bit for bit. Memory per run is bounded by
+    ``max_symbols`` (the grammar so far, kept for the outcome) and the window; the transition
+    stream is never used. ``flush`` returns the final annotation, whose outcome is the whole-run
+    model's prediction, and resets the state for the next run. ``annotate`` is the batch function:
+    one push of every symbol, then flush.
 
     Parameters
     ----------
@@ -230,6 +239,7 @@ class RollingClassifier:
         tracker: BehaviorTracker,
         outcome_model,
         scorer: OutcomeScorer,
+        *,
         score_every: int = 4,
         max_symbols: int = 200_000,
     ):
@@ -240,17 +250,35 @@ class RollingClassifier:
         self.max_symbols = max_symbols
         self._reset()
 
+    @classmethod
+    def from_models(cls, models: dict, **kwargs) -> RollingClassifier:
+        """From fitted task models by name (``"behavior"`` gives the tracker, ``"outcome"`` the
+        whole-run model and the prefix scorer), as ``load_models`` or ``fit_task`` return them."""
+        missing = [t for t in ("behavior", "outcome") if t not in models]
+        if missing:
+            raise ModelError(
+                f"the rolling classifier needs a behavior and an outcome model; missing: {', '.join(missing)}"
+            )
+        b, o = models["behavior"], models["outcome"]
+        return cls(b.tracker, o.estimator, o.scorer, **kwargs)
+
+    @property
+    def behaviors(self) -> list[str]:
+        """The behavior names the tracker knows, in its state order."""
+        return list(self.tracker.states_)
+
     def _reset(self) -> None:
         self._symbols: list[int] = []
         self._window: deque[int] = deque(maxlen=self.tracker.window)
         self._counts = np.zeros(self.tracker.base)
         self._t0: int | None = None
+        self._t_last: int | None = None
         self._alpha: np.ndarray | None = None
         self._score = 0.0
         self._n = 0
-        self._last: Annotation | None = None
         self._phases = self.scorer.phase_counts()
         self._feats = np.zeros((1, self.tracker.base + 2))
+        self._last: Annotation | None = None
 
     def _features(self, symbol: int, t_ns: int) -> np.ndarray:
         if len(self._window) == self._window.maxlen:
@@ -263,15 +291,63 @@ class RollingClassifier:
         f[0, -2], f[0, -1] = math.log1p(self._n), math.log1p(max(t, 0.0))
         return f
 
-    def push(self, symbol: int, t_ns: int) -> Annotation:
-        """Annotate after one symbol (an int of the DCC alphabet) completed at ``t_ns``."""
-        symbol = int(symbol)
-        if not 0 <= symbol < self.tracker.base:
-            raise ValueError(f"symbol {symbol} is outside the alphabet of {self.tracker.base}")
+    def _chunk_features(self, s: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
+        """The rows ``_features`` would give for each symbol of a chunk, computed at once."""
+        prev = np.fromiter(self._window, dtype=np.int64, count=len(self._window))
+        ext = np.concatenate([prev, s])
+        w, base = self.tracker.window, self.tracker.base
+        onehot = np.zeros((ext.size + 1, base))
+        onehot[np.arange(1, ext.size + 1), ext] = 1.0
+        cum = np.cumsum(onehot, axis=0)
+        hi = np.arange(prev.size + 1, ext.size + 1)
+        lo = np.maximum(hi - w, 0)
+        hist = (cum[hi] - cum[lo]) / np.minimum(self._n + np.arange(1, s.size + 1), w)[:, None]
+        t = ((t_ns - self._t0) / 1e9).tolist()
+        log_n = [math.log1p(self._n + k) for k in range(s.size)]  # math, not numpy: the scalar path's bits
+        return np.c_[hist, log_n, [math.log1p(max(v, 0.0)) for v in t]]
+
+    def push(self, symbols, t_ns) -> list[Annotation]:
+        """Annotate after one symbol (an int of the DCC alphabet) completed at ``t_ns`` (int ns), or
+        after each symbol of a chunk (1D arrays of symbols and times)."""
+        if np.ndim(symbols) == 0:
+            s_arr = np.array([int(symbols)], dtype=np.int64)
+            t_arr = np.array([int(t_ns)], dtype=np.int64)
+        else:
+            s_arr = np.asarray(symbols, dtype=np.int64).reshape(-1)
+            t_arr = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+            if s_arr.shape != t_arr.shape:
+                raise EncodingError(f"push expects as many times as symbols, not {t_arr.shape} and {s_arr.shape}")
+        if not s_arr.size:
+            return []
+        if s_arr.min() < 0 or s_arr.max() >= self.tracker.base:
+            raise EncodingError(f"symbols must lie in 0..{self.tracker.base - 1} (the model's alphabet)")
         if self._t0 is None:
-            self._t0 = int(t_ns)
-        e = self.tracker.emissions(self._features(symbol, int(t_ns)))
-        self._alpha = self.tracker.filter(e, self._alpha)[-1]
+            self._t0 = int(t_arr[0])
+        if s_arr.size == 1:
+            emissions = self.tracker.emissions(self._features(int(s_arr[0]), int(t_arr[0])))
+        else:  # features at once; emissions row by row, so any chunking gives the same bits
+            feats = self._chunk_features(s_arr, t_arr)
+            emissions = np.concatenate([self.tracker.emissions(feats[k : k + 1]) for k in range(s_arr.size)])
+            for sym in s_arr[max(0, s_arr.size - self.tracker.window) :].tolist():
+                if len(self._window) == self._window.maxlen:
+                    self._counts[self._window[0]] -= 1
+                self._window.append(sym)
+                self._counts[sym] += 1
+        alphas = self.tracker.filter(emissions, self._alpha)
+        out = []
+        for k, (sym, t) in enumerate(zip(s_arr.tolist(), t_arr.tolist(), strict=True)):
+            self._alpha = alphas[k]
+            self._add_symbol(sym)
+            out.append(self._annotation(t, self._score))
+        self._t_last = int(t_arr[-1])
+        self._last = out[-1]
+        return out
+
+    def predict_one(self) -> Annotation | None:
+        """The latest annotation of the run (None before its first symbol)."""
+        return self._last
+
+    def _add_symbol(self, symbol: int) -> None:
         self._symbols.append(symbol)
         self._phases.push(symbol)
         if len(self._symbols) > self.max_symbols:
@@ -283,36 +359,41 @@ class RollingClassifier:
         self._n += 1
         if self._n % self.score_every == 0 and len(self._symbols) >= self.scorer.min_symbols:
             self._score = self.scorer.score_features(self._phases.profile())
-        self._last = self._annotation(self._score)
-        return self._last
 
-    def _annotation(self, score: float, outcome: str | None = None) -> Annotation:
+    def _annotation(self, t_ns: int, score: float, outcome: str | None = None, final: bool = False) -> Annotation:
         states = self.tracker.states_
         alpha = self._alpha if self._alpha is not None else self.tracker.start_
         return Annotation(
+            t_ns=int(t_ns),
             behavior=states[int(np.argmax(alpha))],
             behavior_scores={b: float(p) for b, p in zip(states, alpha, strict=True)},
             outcome=outcome or ("failure" if score >= self.scorer.threshold else "success"),
             outcome_score=float(score),
+            final=final,
         )
 
-    def predict_one(self) -> Annotation | None:
-        """The latest annotation (None before the first symbol)."""
-        return self._last
-
-    def final(self) -> Annotation:
-        """The run's outcome from the whole-run model (without ending the run)."""
+    def final(self, t_ns: int | None = None) -> Annotation | None:
+        """The run's outcome from the whole-run model, at ``t_ns`` (default: the last symbol's
+        time), without ending the run; None before any symbol when no time is given."""
+        t = self._t_last if t_ns is None else t_ns
+        if t is None:
+            return None
         g = np.asarray(self._symbols)
         if g.size == 0:
-            return self._annotation(0.0, "success")
-        pred = str(self.outcome_model.predict(pad_grammars([g]))[0])
-        score = float(self.outcome_model.decision_function(pad_grammars([g]))[0])
-        cls = list(self.outcome_model.classes_)
-        p_fail = 1.0 / (1.0 + np.exp(-score if cls[-1] == "failure" else score))
-        return self._annotation(p_fail, pred)
+            return self._annotation(t, 0.0, "success", final=True)
+        X = pad_grammars([g])
+        pred = str(self.outcome_model.predict(X)[0])
+        z = float(self.outcome_model.decision_function(X)[0])
+        p_fail = sigmoid(z if list(self.outcome_model.classes_)[-1] == "failure" else -z)
+        return self._annotation(t, p_fail, pred, final=True)
 
-    def flush(self) -> Annotation:
-        """End the run: the final annotation; the state is reset for the next run."""
-        out = self.final()
+    def flush(self, t_ns: int | None = None) -> list[Annotation]:
+        """End the run: the final annotation (none if nothing was pushed and no time is given);
+        the state is reset for the next run."""
+        out = self.final(t_ns)
         self._reset()
-        return out
+        return [] if out is None else [out]
+
+    def annotate(self, symbols, t_ns, end_ns: int | None = None) -> list[Annotation]:
+        """The batch function: an annotation per symbol, then the final one (one push, then flush)."""
+        return [*self.push(symbols, t_ns), *self.flush(end_ns)]

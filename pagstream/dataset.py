@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .encoders import Grammar
+from .errors import InputError
 from .run import Run, segment_grammar
 
-__all__ = ["SETS", "Sample", "LabelledRun", "task_samples", "feature_matrix", "select_sets", "dedupe_runs"]
+__all__ = ["SETS", "TASKS", "Sample", "LabelledRun", "task_samples", "feature_matrix", "select_sets", "dedupe_runs"]
 
 SETS = {"C": "real_success", "B": "sim_failure", "F": "real_failure"}
 TASKS = ("behavior", "outcome", "kind")
@@ -63,7 +64,7 @@ def select_sets(runs: Sequence[LabelledRun], name: str) -> list[LabelledRun]:
 def task_samples(runs: Sequence[LabelledRun], task: str) -> list[Sample]:
     """Samples of ``task``: one per behavior segment, or one per run (outcome; kind: failures only)."""
     if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, not {task!r}")
+        raise InputError(f"task must be one of {', '.join(TASKS)}, not {task!r}")
     out: list[Sample] = []
     for lr in runs:
         run, g = lr.run, lr.grammar

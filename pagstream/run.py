@@ -1,18 +1,21 @@
-"""A recorded run as arrays, and the behavior segments of its grammar.
+"""A recorded run as arrays, its mapping to and from stream records, and the behavior segments of its grammar.
 
 Times are integer nanoseconds; positions metres; quaternions (x, y, z, w); force N; torque N m.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from .encoders import DEFAULT_MAX_JUMP, DEFAULT_STEP, Grammar, encode
 from .errors import InputError
+from .records import Outcome, Pose, PoseBatch, Transition, Wrench
 
-__all__ = ["Run", "quaternion_from_rpy", "behavior_at", "segment_grammar", "fleet_names", "frame_accuracy"]
+__all__ = ["Run", "quaternion_from_rpy", "behavior_at", "segment_grammar", "run_records", "runs_from_records"]
 
 
 @dataclass
@@ -93,25 +96,66 @@ def segment_grammar(grammar: Grammar, transitions: list[tuple[int, str]]) -> lis
     return out
 
 
-def fleet_names(robots: list[str], rename: str | None = None) -> list[str]:
-    """Robot names for several recordings played together.
+def run_records(run: Run) -> list[tuple[int, int, Any]]:
+    """``(time ns, order, record)`` for every message of a run, sorted by time: transitions first
+    at equal times, then poses, wrenches, and the outcome at the last pose."""
+    items: list[tuple[int, int, Any]] = [(t0, 0, Transition(t0, b)) for t0, b in run.transitions]
+    quat = run.quat if run.quat is not None else np.tile([0.0, 0.0, 0.0, 1.0], (run.t.size, 1))
+    for t, p, q in zip(run.t.tolist(), run.xyz.tolist(), quat.tolist(), strict=True):
+        items.append((t, 1, Pose(t, tuple(p), tuple(q), run.frame_id)))
+    if run.wrench is not None and run.wrench_t is not None:
+        for t, w in zip(run.wrench_t.tolist(), run.wrench.tolist(), strict=True):
+            items.append((t, 2, Wrench(t, tuple(w[:3]), tuple(w[3:]))))
+    if run.outcome:
+        end = int(run.t[-1]) if run.t.size else 0
+        items.append((end, 3, Outcome(end, run.outcome, run.kind)))
+    items.sort(key=lambda it: (it[0], it[1]))
+    return items
 
-    With ``rename``, one recording is ``rename`` and several are ``rename-<i>``; otherwise a name
-    that occurs once is kept and colliding names become ``robot-<i>`` (``i`` = position in the list).
-    """
-    if rename:
-        return [rename] if len(robots) == 1 else [f"{rename}-{i}" for i in range(len(robots))]
-    return [r if robots.count(r) == 1 else f"robot-{i}" for i, r in enumerate(robots)]
 
+def runs_from_records(
+    records: Iterable[tuple[str, Any]], metadata: dict[str, dict[str, str]] | None = None, name: str = "run"
+) -> list[Run]:
+    """One Run per robot with poses, in name order, from ``(robot, record)`` pairs in time order.
 
-def frame_accuracy(run: Run, symbol_times, predicted: list[str], before: str) -> float | None:
-    """Fraction of the run's pose samples whose predicted behavior equals the true one.
-
-    The prediction at a sample is the latest one made at or before it (``before`` until the first);
-    the truth comes from the run's transitions (None without them)."""
-    if not run.transitions or not len(predicted):
-        return None
-    truth = behavior_at(run.t, run.transitions)
-    k = np.searchsorted(np.asarray(symbol_times, dtype=np.int64), run.t, side="right") - 1
-    labels = np.array([*predicted, before], dtype=object)
-    return float((labels[np.where(k >= 0, k, len(predicted))] == truth).mean())
+    ``metadata`` maps robot names to their ``pag.run`` values (key ``""``: the recording's only
+    run); run ids default to ``<name>:<robot>``."""
+    metadata = metadata or {}
+    poses: dict[str, list[Pose]] = {}
+    trans: dict[str, list[tuple[int, str]]] = {}
+    wrench: dict[str, list[Wrench]] = {}
+    outcome: dict[str, Outcome] = {}
+    for robot, rec in records:
+        kind = type(rec)
+        if kind is Pose:
+            poses.setdefault(robot, []).append(rec)
+        elif kind is PoseBatch:
+            poses.setdefault(robot, []).extend(rec.poses())
+        elif kind is Transition:
+            trans.setdefault(robot, []).append((rec.t_ns, rec.behavior))
+        elif kind is Wrench:
+            wrench.setdefault(robot, []).append(rec)
+        elif kind is Outcome:
+            outcome[robot] = rec
+    runs = []
+    for robot in sorted(poses):
+        ps, ws, oc = poses[robot], wrench.get(robot), outcome.get(robot)
+        meta = metadata.get(robot) or (metadata.get("") if len(poses) == 1 else None) or {}
+        runs.append(
+            Run(
+                robot=robot,
+                run_id=meta.get("run", f"{name}:{robot}"),
+                t=np.array([p.t_ns for p in ps], dtype=np.int64),
+                xyz=np.array([p.xyz for p in ps], dtype=float),
+                quat=np.array([p.quat for p in ps], dtype=float),
+                frame_id=ps[0].frame_id,
+                transitions=trans.get(robot, []),
+                wrench_t=None if not ws else np.array([w.t_ns for w in ws], dtype=np.int64),
+                wrench=None if not ws else np.array([w.force + w.torque for w in ws], dtype=float),
+                outcome=oc.outcome if oc else meta.get("outcome") or None,
+                kind=(oc.kind if oc and oc.kind else meta.get("kind")) or None,
+                source=meta.get("source", ""),
+                metadata=meta,
+            )
+        )
+    return runs

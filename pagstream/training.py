@@ -3,25 +3,36 @@
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.linear_model import LogisticRegression
-from sklearn.model_selection import GridSearchCV, StratifiedKFold
+from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 from .classifiers import BehaviorTracker, OutcomeScorer, make_behavior_model, make_kind_model, make_outcome_model
-from .dataset import LabelledRun, feature_matrix, task_samples
+from .dataset import TASKS, LabelledRun, feature_matrix, task_samples
+from .errors import InputError
 from .features import PhaseHistogram, pad_grammars
-from .messages import BEHAVIORS
 from .run import behavior_at
 
-__all__ = ["TaskModel", "fit_task", "data_hash", "prefix_scores", "GRIDS"]
+__all__ = [
+    "TaskModel",
+    "fit_task",
+    "expected_fit_warnings",
+    "data_hash",
+    "prefix_scores",
+    "cv_splitter",
+    "behavior_order",
+    "GRIDS",
+]
 
-TASKS = ("behavior", "outcome", "kind")
 GRIDS: dict[str, dict[str, list]] = {
     "behavior": {"extra_weight": [0.0, 0.1, 0.3, 1.0, 3.0]},
     "outcome": {"svc__C": [0.01, 0.1, 1.0]},
@@ -58,14 +69,46 @@ def data_hash(runs: Sequence[LabelledRun]) -> str:
     return h.hexdigest()
 
 
-def _inner_cv(y: np.ndarray, folds: int = 3):
-    """Inner CV of a training set: stratified where every class can be split, else shuffled k-fold."""
-    from sklearn.model_selection import KFold
+@contextmanager
+def expected_fit_warnings() -> Iterator[None]:
+    """Silence the warnings that small, unbalanced robot data sets give by design, and only those:
+    unconverged linear models (``ConvergenceWarning``), classes with fewer members than folds, and
+    balanced accuracy on a fold that lacks a class."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=ConvergenceWarning)
+        warnings.filterwarnings("ignore", message="The least populated class in y", category=UserWarning)
+        warnings.filterwarnings("ignore", message="y_pred contains classes not in y_true", category=UserWarning)
+        yield
 
+
+def cv_splitter(y: np.ndarray, k: int, *, seed: int = 0, shrink: bool = False):
+    """k-fold splits of labels ``y``: stratified when every class has ``k`` members, else shuffled
+    plain k-fold. ``shrink`` (inner CV of a training fold) lowers ``k`` to the smallest class
+    instead, down to 2, so small training sets stay stratified where they can."""
     smallest = int(min(np.unique(y, return_counts=True)[1]))
-    if smallest >= 2:
-        return StratifiedKFold(max(2, min(folds, smallest)), shuffle=True, random_state=0)
-    return KFold(max(2, min(folds, len(y))), shuffle=True, random_state=0)
+    if shrink and smallest >= 2:
+        k = max(2, min(k, smallest))
+    if smallest >= k:
+        return StratifiedKFold(k, shuffle=True, random_state=seed)
+    return KFold(max(2, min(k, len(y))), shuffle=True, random_state=seed)
+
+
+def inner_cv(y: np.ndarray, folds: int = 3):
+    """The inner CV that chooses hyper-parameters on a training set."""
+    return cv_splitter(y, folds, shrink=True)
+
+
+def behavior_order(runs: Sequence[LabelledRun]) -> list[str]:
+    """The task's behaviors in the order they first appear in the runs' transitions (mean rank)."""
+    ranks: dict[str, list[int]] = {}
+    for lr in runs:
+        seen: list[str] = []
+        for _, b in lr.run.transitions:
+            if b not in seen:
+                seen.append(b)
+        for i, b in enumerate(seen):
+            ranks.setdefault(b, []).append(i)
+    return sorted(ranks, key=lambda b: (float(np.mean(ranks[b])), b))
 
 
 def prefix_scores(
@@ -103,17 +146,17 @@ def fit_task(
 ) -> TaskModel:
     """Fit the model of ``task`` on ``runs``; hyper-parameters by cross-validation on these runs only."""
     if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, not {task!r}")
+        raise InputError(f"task must be one of {', '.join(TASKS)}, not {task!r}")
     samples = task_samples(runs, task)
     extras = task == "behavior"
     X, y, _ = feature_matrix(samples, extras=extras)
     if len(set(y.tolist())) < 2:
-        raise ValueError(f"task {task}: the training runs have only one class ({', '.join(sorted(set(y)))})")
+        raise InputError(f"task {task}: the training runs have only one class ({', '.join(sorted(set(y)))})")
     est = {"behavior": make_behavior_model, "outcome": make_outcome_model, "kind": make_kind_model}[task]
     est = est() if task == "behavior" else est(base)
     params: dict[str, Any] = {}
     if tune and int(min(np.unique(y, return_counts=True)[1])) >= 2:
-        search = GridSearchCV(est, GRIDS[task], cv=_inner_cv(y), scoring="balanced_accuracy").fit(X, y)
+        search = GridSearchCV(est, GRIDS[task], cv=inner_cv(y), scoring="balanced_accuracy").fit(X, y)
         est, params = search.best_estimator_, dict(search.best_params_)
     else:
         est.fit(X, y)
@@ -133,7 +176,7 @@ def fit_task(
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
         seqs = [(lr.grammar.symbol, lr.grammar.time / 1e9) for lr in with_t]
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
-        model.tracker = BehaviorTracker(base=base).fit(seqs, labels, BEHAVIORS)
+        model.tracker = BehaviorTracker(base=base).fit(seqs, labels, behavior_order(with_t))
     elif task == "outcome":
         model.scorer = _fit_prefix_scorer(runs, base)
     return model

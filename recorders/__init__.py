@@ -1,7 +1,6 @@
-"""Recording adapters: MCAP read/write and importers of other formats (HIRO trial folders)."""
+"""Sources and sinks of records: MCAP files (``mcap_io``), ROS bags (``ros``), HIRO trial folders
+(``hiro``), any recording on disk (``sources``), zenoh sessions and publishers (``zenoh_io``), and the
+commands built on them (``commands``: import, replay, record, recover, router).
 
-from .mcap_io import McapRecordWriter as McapRecordWriter
-from .mcap_io import iter_messages as iter_messages
-from .mcap_io import read_run as read_run
-from .mcap_io import read_runs as read_runs
-from .mcap_io import write_run as write_run
+Modules are imported by name; importing this package loads none of them (nor zenoh or mcap).
+"""

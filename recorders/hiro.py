@@ -17,15 +17,25 @@ from pathlib import Path
 import numpy as np
 
 from pagstream.errors import InputError
-from pagstream.messages import BEHAVIORS
 from pagstream.run import Run, quaternion_from_rpy
 
 from .mcap_io import write_run
 
-__all__ = ["SETS", "read_dat", "failure_kind", "read_trial", "find_trials", "ImportReport", "import_trials"]
+__all__ = [
+    "BEHAVIORS",
+    "SETS",
+    "read_dat",
+    "failure_kind",
+    "read_trial",
+    "find_trials",
+    "ImportReport",
+    "import_trials",
+]
 
 log = logging.getLogger(__name__)
 
+BEHAVIORS = ("approach", "rotation", "insertion", "mating")
+"""HIRO's behaviors, in the order of the rows of R_State.dat (the only place pagstream names them)."""
 SETS = {"real_success": "success", "real_failure": "failure", "sim_failure": "failure"}
 ROBOT = "hiro"
 _KIND_RE = re.compile(r"([+-])([xyzr])(\d+(?:\.\d*)?)")

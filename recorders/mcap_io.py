@@ -13,24 +13,25 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
-import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from pagstream import messages as msg
+from pagstream import records
 from pagstream.errors import DecodeError, InputError
-from pagstream.run import Run
+from pagstream.run import Run, run_records, runs_from_records
 
 __all__ = [
     "schema_for",
+    "schema_text",
     "McapRecordWriter",
     "McapMessage",
     "iter_messages",
-    "read_runs",
-    "read_run",
+    "read_metadata",
+    "read_pagstream_runs",
     "write_run",
+    "salvage_messages",
     "RUN_METADATA",
 ]
 
@@ -44,10 +45,10 @@ FOXGLOVE_SCHEMAS = Path(__file__).resolve().parent / "foxglove"
 def schema_for(key: str) -> str:
     """Schema name of a pagstream key or topic (``pag/<robot>/<stream>``); other keys get ``pag.Raw``."""
     try:
-        _, stream = msg.split_topic(key)
+        _, stream = records.split_topic(key)
     except DecodeError:
         return "pag.Raw"
-    return msg.STREAMS.get(stream, "pag.Raw")
+    return records.schema_name(stream)
 
 
 def schema_text(name: str) -> bytes:
@@ -55,7 +56,8 @@ def schema_text(name: str) -> bytes:
     vendored = FOXGLOVE_SCHEMAS / f"{name}.json"
     if name.startswith("foxglove.") and vendored.exists():
         return vendored.read_bytes()
-    return json.dumps(msg.SCHEMAS.get(name, {"type": "object"})).encode()
+    schema = next((r.SCHEMA for r in records.RECORDS.values() if r.SCHEMA_NAME == name and r.SCHEMA), None)
+    return json.dumps(schema or {"type": "object"}).encode()
 
 
 class McapRecordWriter:
@@ -116,11 +118,12 @@ class McapRecordWriter:
         """Write encoded bytes received on zenoh key ``key`` (topic ``/key``, its schema by name)."""
         self.write_raw("/" + key, schema_for(key), data, log_time)
 
-    def write(self, robot: str, stream: str, payload: dict[str, Any], log_time: int | None = None) -> None:
-        """Write one payload on ``/pag/<robot>/<stream>``; log time defaults to its timestamp."""
-        t = msg.ns_from_stamp(payload["timestamp"]) if log_time is None else log_time
-        topic = msg.topic(robot, stream)
-        self.write_raw(topic, schema_for(topic), msg.dumps(payload), t)
+    def write_record(self, robot: str, record: Any, log_time: int | None = None) -> None:
+        """Write one record on ``/pag/<robot>/<stream>``; log time defaults to its time."""
+        t = getattr(record, "t_ns", None) if log_time is None else log_time
+        if not isinstance(t, int):
+            t = int(record.t_ns[-1])  # a PoseBatch: its last pose
+        self.write_raw(records.topic(robot, record.STREAM), record.SCHEMA_NAME, records.dumps(record.to_json()), t)
 
     def add_metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record; values are converted to strings (MCAP requires it)."""
@@ -160,29 +163,11 @@ def run_metadata(run: Run) -> dict[str, str]:
     return {k: str(v) for k, v in meta.items()}
 
 
-def run_messages(run: Run) -> list[tuple[int, int, str, dict[str, Any]]]:
-    """``(time ns, order, stream, payload)`` for every message of a run, sorted by time."""
-    items: list[tuple[int, int, str, dict[str, Any]]] = []
-    for t0, b in run.transitions:
-        items.append((t0, 0, "transition", msg.transition_payload(t0, b)))
-    for i in range(run.t.shape[0]):
-        items.append((int(run.t[i]), 1, "pose", msg.pose_payload(run.t[i], run.xyz[i], run.quat[i], run.frame_id)))
-    if run.wrench is not None and run.wrench_t is not None:
-        for i in range(run.wrench_t.shape[0]):
-            w = run.wrench[i]
-            items.append((int(run.wrench_t[i]), 2, "wrench", msg.wrench_payload(run.wrench_t[i], w[:3], w[3:])))
-    if run.outcome:
-        end = int(run.t[-1]) if run.t.size else 0
-        items.append((end, 3, "outcome", msg.outcome_payload(end, run.outcome, run.kind)))
-    items.sort(key=lambda it: (it[0], it[1]))
-    return items
-
-
 def write_run(run: Run, target: str | os.PathLike | IO[bytes], **writer_options: Any) -> dict[str, int]:
     """Write one run as an MCAP recording; returns the message count per topic."""
     with McapRecordWriter(target, **writer_options) as w:
-        for t, _, stream, payload in run_messages(run):
-            w.write(run.robot, stream, payload, t)
+        for t, _, record in run_records(run):
+            w.write_record(run.robot, record, t)
         w.add_metadata(RUN_METADATA, run_metadata(run))
     return dict(w.counts)
 
@@ -220,82 +205,33 @@ def read_metadata(path: str | os.PathLike) -> list[tuple[str, dict[str, str]]]:
         raise InputError(f"{name}: not a readable MCAP file ({type(err).__name__}: {err})") from err
 
 
-def read_runs(path: str | os.PathLike, ros=None) -> list[Run]:
-    """Every robot's run in a recording (one per robot with a pose stream), in name order.
-
-    A ROS 2 bag is read too (``ros``: a ``recorders.ros.RosOptions`` saying which topics to use)."""
+def read_pagstream_runs(path: str | os.PathLike) -> list[Run]:
+    """Every robot's run in a pagstream recording (one per robot with poses), in name order."""
     name = os.fspath(path)
-    from .ros import is_ros_bag, ros_run
-
-    if is_ros_bag(name):
-        return [ros_run(name, ros)]
     meta_by_robot: dict[str, dict[str, str]] = {}
     for mname, values in read_metadata(name):
         if mname == RUN_METADATA:
             meta_by_robot[values.get("robot", "")] = values
-    poses: dict[str, list[msg.Pose]] = {}
-    trans: dict[str, list[tuple[int, str]]] = {}
-    wrench: dict[str, list[msg.Wrench]] = {}
-    outcome: dict[str, msg.Outcome] = {}
     counts: dict[str, int] = {}
-    for m in iter_messages(name):
-        try:
-            robot, stream = msg.split_topic(m.topic)
-        except DecodeError:
-            continue
-        if stream not in msg.INPUT_STREAMS:
-            continue
-        counts[m.topic] = counts.get(m.topic, 0) + 1
-        try:
-            if stream == "pose":
-                poses.setdefault(robot, []).append(msg.parse_pose(m.data))
-            elif stream == "poses":
-                poses.setdefault(robot, []).extend(msg.parse_pose_batch(m.data).poses())
-            elif stream == "transition":
-                tr = msg.parse_transition(m.data)
-                trans.setdefault(robot, []).append((tr.t_ns, tr.behavior))
-            elif stream == "wrench":
-                wrench.setdefault(robot, []).append(msg.parse_wrench(m.data))
-            else:
-                outcome[robot] = msg.parse_outcome(m.data)
-        except DecodeError as err:
-            raise InputError(f"{name}: {m.topic} message {counts[m.topic]}: {err}") from err
-    if not poses:
+
+    def parsed():
+        for m in iter_messages(name):
+            try:
+                robot, stream = records.split_topic(m.topic)
+            except DecodeError:
+                continue
+            if stream not in records.INPUT_STREAMS:
+                continue
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+            try:
+                yield robot, records.parse(stream, m.data)
+            except DecodeError as err:
+                raise InputError(f"{name}: {m.topic} message {counts[m.topic]}: {err}") from None
+
+    runs = runs_from_records(parsed(), meta_by_robot, Path(name).stem)
+    if not runs:
         raise InputError(f"{name}: no /pag/<robot>/pose messages")
-    runs = []
-    for robot in sorted(poses):
-        ps = poses[robot]
-        meta = meta_by_robot.get(robot) or (meta_by_robot.get("") if len(poses) == 1 else None) or {}
-        ws = wrench.get(robot)
-        oc = outcome.get(robot)
-        runs.append(
-            Run(
-                robot=robot,
-                run_id=meta.get("run", f"{Path(name).stem}:{robot}"),
-                t=np.array([p.t_ns for p in ps], dtype=np.int64),
-                xyz=np.array([p.xyz for p in ps], dtype=float),
-                quat=np.array([p.quat for p in ps], dtype=float),
-                frame_id=ps[0].frame_id,
-                transitions=trans.get(robot, []),
-                wrench_t=None if not ws else np.array([w.t_ns for w in ws], dtype=np.int64),
-                wrench=None if not ws else np.array([w.force + w.torque for w in ws], dtype=float),
-                outcome=oc.outcome if oc else meta.get("outcome") or None,
-                kind=(oc.kind if oc and oc.kind else meta.get("kind")) or None,
-                source=meta.get("source", ""),
-                metadata=meta,
-            )
-        )
     return runs
-
-
-def read_run(path: str | os.PathLike, ros=None) -> Run:
-    """The single run of a one-robot recording."""
-    runs = read_runs(path, ros)
-    if len(runs) != 1:
-        raise InputError(
-            f"{os.fspath(path)}: holds {len(runs)} robots ({', '.join(r.robot for r in runs)}); expected one"
-        )
-    return runs[0]
 
 
 def salvage_messages(path: str | os.PathLike) -> tuple[list[tuple[Any, Any, Any]], str | None]:

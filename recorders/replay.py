@@ -10,14 +10,21 @@ from collections.abc import Sequence
 
 import zenoh
 
-from pagstream import messages as msg
+from pagstream import records as rec
 from pagstream.errors import PagstreamError
-from pagstream.run import fleet_names
 
-from .mcap_io import iter_messages
+from .sources import input_messages
 from .zenoh_io import reliable_publisher, wait_matching
 
-__all__ = ["fleet_plan", "batch_poses", "replay_schedule", "replay", "send_time_attachment", "attachment_time"]
+__all__ = [
+    "fleet_names",
+    "fleet_plan",
+    "batch_poses",
+    "replay_schedule",
+    "replay",
+    "send_time_attachment",
+    "attachment_time",
+]
 
 
 _MIN_SLEEP = 0.001  # seconds: a shorter sleep overshoots, so messages due sooner are sent at once
@@ -39,10 +46,21 @@ def attachment_time(att) -> int | None:
 def _shift(data: bytes, by_ns: int) -> bytes:
     d = json.loads(data)
     if "timestamps" in d:
-        d["timestamps"] = [msg.stamp(msg.ns_from_stamp(s) + by_ns) for s in d["timestamps"]]
+        d["timestamps"] = [rec.stamp(rec.ns_from_stamp(s) + by_ns) for s in d["timestamps"]]
     else:
-        d["timestamp"] = msg.stamp(msg.ns_from_stamp(d["timestamp"]) + by_ns)
-    return msg.dumps(d)
+        d["timestamp"] = rec.stamp(rec.ns_from_stamp(d["timestamp"]) + by_ns)
+    return rec.dumps(d)
+
+
+def fleet_names(robots: list[str], rename: str | None = None) -> list[str]:
+    """Robot names for several recordings played together.
+
+    With ``rename``, one recording is ``rename`` and several are ``rename-<i>``; otherwise a name
+    that occurs once is kept and colliding names become ``robot-<i>`` (``i`` = position in the list).
+    """
+    if rename:
+        return [rename] if len(robots) == 1 else [f"{rename}-{i}" for i in range(len(robots))]
+    return [r if robots.count(r) == 1 else f"robot-{i}" for i, r in enumerate(robots)]
 
 
 def batch_poses(items: list[tuple[int, str, bytes]], size: int) -> list[tuple[int, str, bytes]]:
@@ -51,15 +69,15 @@ def batch_poses(items: list[tuple[int, str, bytes]], size: int) -> list[tuple[in
     sent right after it; a transition or an outcome (or a new frame) ends the batch, so the
     behaviors and the run's end stay on the right pose."""
     out: list[tuple[int, str, bytes]] = []
-    poses: list[msg.Pose] = []
+    poses: list[rec.Pose] = []
     held: list[bytes] = []
 
     def close() -> None:
         if poses:
-            payload = msg.pose_batch_payload(
+            batch = rec.PoseBatch(
                 [p.t_ns for p in poses], [p.xyz for p in poses], [p.quat for p in poses], poses[0].frame_id
             )
-            out.append((last_time, "poses", msg.dumps(payload)))
+            out.append((last_time, "poses", rec.dumps(batch.to_json())))
             out.extend((last_time, "wrench", d) for d in held)
             poses.clear()
             held.clear()
@@ -72,7 +90,7 @@ def batch_poses(items: list[tuple[int, str, bytes]], size: int) -> list[tuple[in
             close()
             out.append((log_time, stream, data))
         else:
-            pose = msg.parse_pose(data)
+            pose = rec.Pose.from_json(data)
             if poses and pose.frame_id != poses[0].frame_id:
                 close()
             poses.append(pose)
@@ -87,28 +105,7 @@ def fleet_plan(paths: Sequence[str | os.PathLike], rename: str | None = None, ro
     """``(path, robot name, messages)`` per recording (one robot each), with fleet names applied.
 
     ROS 2 bags are converted to the design's messages on the way (``ros``: ``RosOptions``)."""
-    from .mcap_io import run_messages
-    from .ros import is_ros_bag, ros_run
-
-    loaded = []
-    for p in paths:
-        if is_ros_bag(p):
-            run = ros_run(p, ros)
-            items = [(t, stream, msg.dumps(payload)) for t, _, stream, payload in run_messages(run)]
-            loaded.append((os.fspath(p), run.robot, items))
-            continue
-        by_robot: dict[str, list] = {}
-        for m in iter_messages(p):
-            try:
-                robot, stream = msg.split_topic(m.topic)
-            except msg.DecodeError:
-                continue
-            if stream in msg.INPUT_STREAMS:
-                by_robot.setdefault(robot, []).append((m.log_time, stream, m.data))
-        if not by_robot:
-            raise PagstreamError(f"{os.fspath(p)}: no pag/<robot>/pose, transition, wrench or outcome messages")
-        for robot, items in sorted(by_robot.items()):
-            loaded.append((os.fspath(p), robot, items))
+    loaded = [(os.fspath(p), robot, items) for p in paths for robot, items in input_messages(p, ros)]
     names = fleet_names([r for _, r, _ in loaded], rename)
     return [(p, n, items) for (p, _, items), n in zip(loaded, names, strict=True)]
 
@@ -129,7 +126,7 @@ def replay_schedule(
             shift = loop * span
             for log_time, stream, data in batch_poses(items, batch) if batch > 1 else items:
                 payload = _shift(data, shift) if shift else data
-                schedule.append((log_time - t0 + shift, len(schedule), msg.key(robot, stream), payload))
+                schedule.append((log_time - t0 + shift, len(schedule), rec.key(robot, stream), payload))
     schedule.sort()  # (time, order) are unique, so payloads are never compared
     return schedule
 

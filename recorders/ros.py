@@ -10,7 +10,6 @@ Times are the messages' header stamps (ns).
 from __future__ import annotations
 
 import os
-import re
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from pagstream.errors import InputError
+from pagstream.records import robot_name
 from pagstream.run import Run
 
 __all__ = ["RosOptions", "is_ros1_bag", "is_ros2_bag", "is_ros_bag", "bag_topics", "ros_run", "ros2_run", "POSE_TYPES"]
@@ -39,6 +39,17 @@ class RosOptions:
     transition_topic: str | None = None
     robot: str | None = None
     outcome: str | None = None
+
+    @classmethod
+    def from_args(cls, args) -> RosOptions:
+        """From the options ``pagstream.options.ros`` declares (and ``import``'s ``--robot``/``--outcome``)."""
+        return cls(
+            pose_topic=getattr(args, "pose_topic", None),
+            frame=getattr(args, "frame", None),
+            transition_topic=getattr(args, "transition_topic", None),
+            robot=getattr(args, "ros_robot", None),
+            outcome=getattr(args, "outcome", None),
+        )
 
 
 def bag_topics(path: str | os.PathLike) -> dict[str, str]:
@@ -177,7 +188,7 @@ def _convert(name: str, topics: dict[str, str], iterate, opts: RosOptions) -> Ru
     if not t:
         raise InputError(f"{name}: no poses on {pose_topic}" + (f" for frame {opts.frame}" if opts.frame else ""))
     return Run(
-        robot=opts.robot or re.sub(r"[^A-Za-z0-9_-]", "_", Path(name).stem),
+        robot=robot_name(opts.robot or Path(name).stem),
         run_id=Path(name).stem,
         t=np.array(t, dtype=np.int64),
         xyz=np.array(xyz, dtype=float),

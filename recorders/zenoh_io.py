@@ -8,7 +8,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
@@ -16,21 +15,7 @@ import zenoh
 
 from pagstream.errors import PagstreamError
 
-__all__ = ["add_zenoh_args", "zenoh_config", "open_session", "reliable_publisher", "wait_matching"]
-
-
-def add_zenoh_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("zenoh")
-    g.add_argument("--zenoh-config", metavar="FILE.json5", help="zenoh configuration file, used as it is")
-    g.add_argument("--mode", choices=["peer", "client", "router"], help="session mode (default: zenoh's, peer)")
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447",
-    )
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on")
+__all__ = ["zenoh_config", "open_session", "reliable_publisher", "wait_matching"]
 
 
 def zenoh_config(
@@ -58,7 +43,7 @@ def zenoh_config(
     return cfg
 
 
-def open_session(args: argparse.Namespace, mode: str | None = None) -> zenoh.Session:
+def open_session(args, mode: str | None = None) -> zenoh.Session:
     """Open the session the command line asks for; PagstreamError with zenoh's reason if it cannot."""
     zenoh.init_log_from_env_or("error")
     cfg = zenoh_config(args.zenoh_config, mode or args.mode, args.connect, args.listen)

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from analyzers.live import Analyzer
-from analyzers.model_files import load_models
-from analyzers.rerun_sink import RerunSink
-from pagstream import messages as msg
+from pagstream import records as rec
+from pagstream.analyzers.live import Analyzer
+from pagstream.analyzers.model_files import load_models
+from pagstream.analyzers.rerun_sink import RerunSink
 from pagstream.errors import DecodeError
-from recorders.mcap_io import read_run
-from recorders.replay import fleet_plan, replay_schedule
+from pagstream.recorders.replay import fleet_plan, replay_schedule
+from pagstream.recorders.sources import read_run
 
 from .conftest import RECORDINGS
 from .rrd import ns, rows, store
@@ -24,13 +24,15 @@ TWO = [RECORDINGS / "20160930-HIRO_ERROR-06.mcap", RECORDINGS / "XX.mcap"]
 
 def test_pose_batch_round_trip_and_schema():
     run = read_run(TWO[1])
-    payload = msg.pose_batch_payload(run.t[:50], run.xyz[:50], run.quat[:50], run.frame_id)
-    jsonschema.validate(payload, msg.SCHEMAS["pag.PoseBatch"])
-    b = msg.parse_pose_batch(msg.dumps(payload))
+    payload = rec.PoseBatch(run.t[:50], run.xyz[:50], run.quat[:50], run.frame_id).to_json()
+    jsonschema.validate(payload, rec.PoseBatch.SCHEMA)
+    b = rec.PoseBatch.from_json(rec.dumps(payload))
     assert b.t_ns.tolist() == run.t[:50].tolist() and b.frame_id == run.frame_id
     assert np.array_equal(b.xyz, run.xyz[:50]) and np.array_equal(b.quat, run.quat[:50])
     assert [p.t_ns for p in b.poses()] == run.t[:50].tolist()
-    assert msg.parse_pose_batch(msg.dumps(msg.pose_batch_payload([5], [[1, 2, 3]]))).quat.tolist() == [[0, 0, 0, 1]]
+    assert rec.PoseBatch.from_json(
+        rec.dumps({"timestamps": [rec.stamp(5)], "positions": [[1, 2, 3]]})
+    ).quat.tolist() == [[0, 0, 0, 1]]
 
 
 @pytest.mark.parametrize(
@@ -47,7 +49,7 @@ def test_pose_batch_round_trip_and_schema():
 )
 def test_bad_batches_say_what_is_wrong(payload, needle):
     with pytest.raises(DecodeError, match=needle):
-        msg.parse_pose_batch(json.dumps(payload).encode())
+        rec.PoseBatch.from_json(json.dumps(payload).encode())
 
 
 def _poses_with_faults(run):
@@ -83,12 +85,12 @@ def test_batched_messages_give_the_single_pose_analysis_faults_included(tmp_path
     single, batched = [], []
     for k, run in enumerate(runs):
         poses = _poses_with_faults(run)
-        single += [(f"pag/r{k}/pose", json.dumps(msg.pose_payload(t, p)).encode()) for t, p in poses]
+        single += [(f"pag/r{k}/pose", json.dumps(rec.Pose(t, tuple(p)).to_json()).encode()) for t, p in poses]
         for lo in range(0, len(poses), 7):
             chunk = poses[lo : lo + 7]
-            payload = msg.pose_batch_payload([t for t, _ in chunk], [p for _, p in chunk])
+            payload = rec.PoseBatch([t for t, _ in chunk], [p for _, p in chunk]).to_json()
             batched.append((f"pag/r{k}/poses", json.dumps(payload).encode()))  # NaN as the token
-        end = msg.dumps(msg.outcome_payload(int(run.t[-1]), run.outcome))
+        end = rec.dumps(rec.Outcome(int(run.t[-1]), run.outcome).to_json())
         single.append((f"pag/r{k}/outcome", end))
         batched.append((f"pag/r{k}/outcome", end))
     a, stats_a = _analyze(single, tmp_path / "single.rrd")
@@ -122,9 +124,9 @@ def test_replay_schedule_batches_poses_and_staggers_robots():
         mine = [(k.rsplit("/", 1)[1], d) for _, _, k, d in batched if f"/{robot}/" in k]
         for i, (stream, d) in enumerate(mine):
             if stream == "transition":
-                t_tr = msg.parse_transition(d).t_ns
-                before = [msg.parse_pose_batch(x).t_ns for s, x in mine[:i] if s == "poses"]
-                after = [msg.parse_pose_batch(x).t_ns for s, x in mine[i:] if s == "poses"]
+                t_tr = rec.Transition.from_json(d).t_ns
+                before = [rec.PoseBatch.from_json(x).t_ns for s, x in mine[:i] if s == "poses"]
+                after = [rec.PoseBatch.from_json(x).t_ns for s, x in mine[i:] if s == "poses"]
                 assert all(b.max() < t_tr for b in before) and all(a.min() >= t_tr for a in after)
     # robot 1 of 2 starts half the stagger later; a second loop comes after the first
     staggered = replay_schedule(plan, stagger=2.0)
@@ -132,5 +134,5 @@ def test_replay_schedule_batches_poses_and_staggers_robots():
     assert first["robot-0"] == 0 and first["robot-1"] == 1_000_000_000
     looped = replay_schedule(plan, loops=2)
     assert len(looped) == 2 * len(plain)
-    r1 = [msg.parse_pose(d).t_ns for _, _, k, d in looped if k == "pag/robot-1/pose"]
+    r1 = [rec.Pose.from_json(d).t_ns for _, _, k, d in looped if k == "pag/robot-1/pose"]
     assert np.all(np.diff(r1) > 0)

@@ -10,7 +10,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from analyzers.review import free_port
+from pagstream.analyzers.processes import free_port
 
 from .browser import INSTALL_HINT, chromium, screenshot
 from .conftest import RECORDINGS

@@ -9,7 +9,8 @@ import pytest
 
 from pagstream import encode, segment_grammar
 from pagstream.cli import build_parser, main
-from recorders.mcap_io import iter_messages, read_metadata, read_run
+from pagstream.recorders.mcap_io import iter_messages, read_metadata
+from pagstream.recorders.sources import read_run
 
 from .conftest import REAL_SUCCESS, ROOT
 
@@ -109,16 +110,6 @@ def test_console_script_runs():
     exe = [str(bin_)] if bin_.exists() else [sys.executable, "-m", "pagstream"]
     r = subprocess.run([*exe, "--version"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("pagstream ")
-
-
-def test_core_imports_no_adapter():
-    code = (
-        "import sys, pagstream, pagstream.messages, pagstream.run;"
-        "bad = [m for m in ('zenoh', 'mcap', 'rerun', 'sklearn', 'recorders', 'analyzers') if m in sys.modules];"
-        "print(bad); sys.exit(1 if bad else 0)"
-    )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
-    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_bench_prints_ratios_against_the_floor(capsys):

@@ -9,7 +9,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from analyzers.evaluate import PrecomputedBehaviorKnn, _estimator_scores
+from pagstream.analyzers.evaluate import PrecomputedBehaviorKnn, _estimator_scores
 from pagstream.features import (
     EditDistanceClassifier,
     NgramHistogram,
@@ -97,7 +97,7 @@ def test_cross_validation_never_fits_on_test_rows():
 
 def test_nested_selection_does_not_see_the_test_fold(bundled):
     """Poisoning the test fold's labels must change nothing that is chosen or predicted."""
-    from analyzers.evaluate import load_labelled
+    from pagstream.analyzers.evaluate import load_labelled
     from pagstream.dataset import feature_matrix, task_samples
 
     runs = load_labelled(bundled[:16])

@@ -6,9 +6,9 @@ import time
 import jsonschema
 from mcap.reader import make_reader
 
-from analyzers.review import free_port
+from pagstream.analyzers.processes import free_port
 from pagstream.cli import main
-from recorders.mcap_io import FOXGLOVE_SCHEMAS
+from pagstream.recorders.mcap_io import FOXGLOVE_SCHEMAS
 
 from .conftest import REAL_SUCCESS, RECORDINGS
 from .proc import finish, run, start, wait_line

@@ -3,7 +3,7 @@
 import pytest
 
 from pagstream.cli import main
-from recorders.mcap_io import read_run
+from pagstream.recorders.sources import read_run
 
 from .conftest import ROOT
 

@@ -8,8 +8,9 @@ import pytest
 
 from pagstream import quaternion_from_rpy
 from pagstream.cli import main
-from recorders.hiro import failure_kind, read_trial
-from recorders.mcap_io import read_metadata, read_run
+from pagstream.recorders.hiro import failure_kind, read_trial
+from pagstream.recorders.mcap_io import read_metadata
+from pagstream.recorders.sources import read_run
 
 from .conftest import HIRO_FIXTURES
 

@@ -8,10 +8,10 @@ import numpy as np
 import zenoh
 from mcap.reader import make_reader
 
-from analyzers.review import free_port
-from pagstream import messages as msg
-from recorders.mcap_io import read_run
-from recorders.zenoh_io import reliable_publisher, wait_matching, zenoh_config
+from pagstream import records as rec
+from pagstream.analyzers.processes import free_port
+from pagstream.recorders.sources import read_run
+from pagstream.recorders.zenoh_io import reliable_publisher, wait_matching, zenoh_config
 
 from .conftest import RECORDINGS
 from .proc import finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
@@ -78,7 +78,7 @@ def test_batched_replay_gives_the_same_analysis_and_recording(tmp_path):
     assert validate_file(tmp_path / "live.mcap")["pag.PoseBatch"] == sum(
         v for k, v in sent.items() if k.endswith("/poses")
     )
-    from recorders.mcap_io import read_runs
+    from pagstream.recorders.sources import read_runs
 
     back = {r.robot: r for r in read_runs(tmp_path / "live.mcap")}
     for i, path in enumerate(FOUR):
@@ -160,7 +160,7 @@ def test_record_killed_with_sigkill_is_recovered_but_for_the_last_second(tmp_pat
 
 
 def _pose(t_ns: int, xyz) -> bytes:
-    return msg.dumps(msg.pose_payload(t_ns, xyz))
+    return rec.dumps(rec.Pose(int(t_ns), tuple(xyz)).to_json())
 
 
 def test_faults_are_counted_and_skipped_and_the_analyzer_keeps_serving(tmp_path):
@@ -211,7 +211,7 @@ def test_faults_are_counted_and_skipped_and_the_analyzer_keeps_serving(tmp_path)
                 if kind == "garbage":
                     pubs["pag/A/pose"].put(b"\x00\xffnot json")
                 elif kind == "bad fields":
-                    pubs["pag/A/pose"].put(json.dumps({"timestamp": msg.stamp(t)}).encode())
+                    pubs["pag/A/pose"].put(json.dumps({"timestamp": rec.stamp(t)}).encode())
                 elif kind == "nonfinite":
                     pubs["pag/A/pose"].put(
                         b'{"timestamp":{"sec":%d,"nsec":%d},"pose":{"position":{"x":NaN,"y":0,"z":Infinity}}}'
@@ -224,11 +224,11 @@ def test_faults_are_counted_and_skipped_and_the_analyzer_keeps_serving(tmp_path)
                 else:
                     pubs["pag/A/bogus"].put(b"{}")
         assert sum(injected.values()) == 1000
-        pubs["pag/A/outcome"].put(msg.dumps(msg.outcome_payload(int(good.t[-1]), "failure")))
+        pubs["pag/A/outcome"].put(rec.dumps(rec.Outcome(int(good.t[-1]), "failure").to_json()))
         # the analyzer is up and serves another robot after all that
         for i in range(other.t.size):
             pubs["pag/B/pose"].put(_pose(int(other.t[i]), other.xyz[i]))
-        pubs["pag/B/outcome"].put(msg.dumps(msg.outcome_payload(int(other.t[-1]), "failure")))
+        pubs["pag/B/outcome"].put(rec.dumps(rec.Outcome(int(other.t[-1]), "failure").to_json()))
         time.sleep(1.5)
         assert an.poll() is None, "the analyzer is still running"
         for p in pubs.values():

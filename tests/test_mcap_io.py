@@ -8,8 +8,9 @@ import pytest
 from mcap.reader import make_reader
 
 from pagstream import InputError, Run
-from pagstream import messages as msg
-from recorders.mcap_io import McapRecordWriter, read_runs, write_run
+from pagstream import records as rec
+from pagstream.recorders.mcap_io import McapRecordWriter, write_run
+from pagstream.recorders.sources import read_runs
 
 from .conftest import REAL_SUCCESS
 
@@ -58,7 +59,7 @@ def test_two_robots_in_one_file(tmp_path):
     with McapRecordWriter(buf) as w:
         for robot in ("a", "b"):
             for i in range(3):
-                w.write(robot, "pose", msg.pose_payload(i * 10, (i, 0, 0)))
+                w.write_record(robot, rec.Pose(i * 10, (i, 0, 0)))
     path = tmp_path / "two.mcap"
     path.write_bytes(buf.getvalue())
     runs = read_runs(path)
@@ -68,7 +69,7 @@ def test_two_robots_in_one_file(tmp_path):
 def test_bad_message_names_file_topic_and_index(tmp_path):
     path = tmp_path / "bad.mcap"
     with McapRecordWriter(path) as w:
-        w.write("r", "pose", msg.pose_payload(1, (0, 0, 0)))
+        w.write_record("r", rec.Pose(1, (0, 0, 0)))
         w.write_raw("/pag/r/pose", "foxglove.PoseInFrame", json.dumps({"timestamp": {"sec": 0, "nsec": 2}}).encode(), 2)
     with pytest.raises(InputError, match=r"bad.mcap: /pag/r/pose message 2: pose must be an object"):
         read_runs(path)
@@ -92,5 +93,5 @@ def test_bundled_recording_messages_validate_against_their_own_schemas():
     ],
 )
 def test_pose_parser_errors_say_what_is_wrong(payload, needle):
-    with pytest.raises(msg.DecodeError, match=needle):
-        msg.parse_pose(payload)
+    with pytest.raises(rec.DecodeError, match=needle):
+        rec.Pose.from_json(payload)

@@ -11,9 +11,10 @@ import skops.io as sio
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer
 
-from analyzers.evaluate import load_labelled, rolling_for
-from analyzers.model_files import DEFAULT_MODELS, load_model, load_models, save_model
 from pagstream import ModelError
+from pagstream.analyzers.evaluate import load_labelled
+from pagstream.analyzers.model_files import DEFAULT_MODELS, load_model, load_models, save_model
+from pagstream.classifiers import RollingClassifier
 from pagstream.cli import main
 from pagstream.dataset import feature_matrix, select_sets, task_samples
 from pagstream.features import pad_grammars
@@ -108,29 +109,29 @@ def test_bad_model_file_is_one_line_exit_2(tmp_path, capsys, bundled):
 
 def test_rolling_final_answer_equals_the_offline_classifier(runs):
     models = load_models()
-    rc = rolling_for(models)
+    rc = RollingClassifier.from_models(models)
     offline = models["outcome"].estimator
     for lr in runs:
         for s, t in zip(lr.grammar.symbol.tolist(), lr.grammar.time.tolist(), strict=True):
-            ann = rc.push(s, t)
-            assert set(ann["behavior_scores"]) == set(rc.tracker.states_)
-            assert abs(sum(ann["behavior_scores"].values()) - 1) < 1e-9
-        final = rc.flush()
-        assert final["outcome"] == offline.predict(pad_grammars([lr.grammar.symbol]))[0], lr.run.run_id
+            (ann,) = rc.push(s, t)
+            assert set(ann.behavior_scores) == set(rc.tracker.states_)
+            assert abs(sum(ann.behavior_scores.values()) - 1) < 1e-9
+        (final,) = rc.flush()
+        assert final.final and final.outcome == offline.predict(pad_grammars([lr.grammar.symbol]))[0], lr.run.run_id
     assert rc.predict_one() is None, "flush starts a new run"
 
 
 def test_rolling_outcome_score_equals_the_prefix_model_on_every_scored_prefix(runs):
     models = load_models()
-    rc = rolling_for(models)
+    rc = RollingClassifier.from_models(models)
     scorer = models["outcome"].scorer
     checked = 0
     for lr in runs[:8]:
         symbols = lr.grammar.symbol
         for k, (s, t) in enumerate(zip(symbols.tolist(), lr.grammar.time.tolist(), strict=True)):
-            ann = rc.push(s, t)
+            (ann,) = rc.push(s, t)
             if (k + 1) % rc.score_every == 0:
-                assert ann["outcome_score"] == scorer.score(symbols[: k + 1]), (lr.run.run_id, k)
+                assert ann.outcome_score == scorer.score(symbols[: k + 1]), (lr.run.run_id, k)
                 checked += 1
         rc.flush()
     assert checked > 100

@@ -10,12 +10,15 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from analyzers.rerun_sink import RerunSink, codemap_image, symbol_palette
-from analyzers.review import free_port, rerun_binary, review
-from pagstream import Run, encode
-from pagstream import messages as msg
+from pagstream import Run, encode, records
+from pagstream.analyzers.processes import free_port
+from pagstream.analyzers.rerun_sink import RerunSink, RerunTarget, entity_name
+from pagstream.analyzers.review import rerun_binary, review
 from pagstream.cli import main
-from recorders.mcap_io import read_run, read_runs, write_run
+from pagstream.codemap import codemap_image, symbol_palette
+from pagstream.pipeline import RobotPipeline, analyze_run
+from pagstream.recorders.mcap_io import write_run
+from pagstream.recorders.sources import read_run, read_runs
 
 from .conftest import REAL_SUCCESS
 from .rrd import ns, rows, store
@@ -36,7 +39,7 @@ def test_demo_rrd_has_both_timelines_and_every_run(demo_rrd, bundled):
     assert "time" in names and "sample" in names
     for p in bundled:
         run = read_run(p)
-        assert any(c.startswith(f"/robots/{run.run_id.replace('+', '_')}/position/x:") for c in names), run.run_id
+        assert any(c.startswith(f"/robots/{entity_name(run.run_id)}/position/x:") for c in names), run.run_id
 
 
 def test_grammar_rows_are_the_encode_symbols_at_their_completing_samples(demo_rrd, capsys):
@@ -103,7 +106,7 @@ def _variant(tmp_path, **changes) -> str:
 def test_run_without_wrench_and_without_transitions(tmp_path):
     path = _variant(tmp_path, wrench=None, wrench_t=None, transitions=[])
     out = tmp_path / "plain.rrd"
-    rep = review([path], output=out)
+    rep = review([path], targets=[RerunTarget("save", str(out))])
     assert rep.warnings == {}
     s = store(out)
     names = s.schema().column_names()
@@ -115,33 +118,34 @@ def test_run_without_wrench_and_without_transitions(tmp_path):
     assert len({c[0] for c in colors}) == 1, "no transitions: one neutral colour"
 
 
-def test_nan_samples_are_logged_and_skipped_by_the_grammar(tmp_path):
+def test_nan_samples_are_refused_once_counted_and_skipped_by_the_grammar(tmp_path):
     run = read_run(REAL_SUCCESS)
     nan_at = [50, 51, 3000]
     xyz = run.xyz.copy()
     xyz[nan_at] = np.nan
-    # NaN is not JSON: a recording cannot carry it, so the sink is fed a Run directly
+    # NaN is not JSON: a recording cannot carry it, so the pipeline is fed a Run directly
     bad = Run(robot="r", run_id="nan-run", t=run.t, xyz=xyz, transitions=run.transitions)
+    result = analyze_run(bad, RobotPipeline())
+    assert result.faults == {"nonfinite": 3, "jump": 1}
     out = tmp_path / "nan.rrd"
-    rec = rr.RecordingStream("pagstream", recording_id="nan")
-    rec.save(out)
-    sink = RerunSink(rec)
-    g = bad.encode()
-    sink.log_run("r", bad, g)
+    stream = rr.RecordingStream("pagstream", recording_id="nan")
+    stream.save(out)
+    sink = RerunSink(stream)
+    sink.log_run("r", bad, result)
     sink.close()
     assert sink.warnings == {}
     s = store(out)
     x = rows(s, "/robots/r/position/x")
-    assert x.num_rows == run.t.size
+    assert x.num_rows == run.t.size - 3, "the refused poses are not drawn"
     vals = [v[0] for v in x.column("/robots/r/position/x:Scalars:scalars").to_pylist()]
-    assert np.isnan(vals[50]) and np.isnan(vals[3000])
+    assert not np.isnan(vals).any() and x.column("sample").to_pylist() == list(range(run.t.size - 3))
     assert rows(s, "/robots/r/grammar/symbol").num_rows == encode(np.delete(run.xyz, nan_at, 0)).symbol.size
 
 
 def test_a_bad_value_is_a_warning_not_a_crash(tmp_path, caplog):
-    rec = rr.RecordingStream("pagstream", recording_id="bad")
-    rec.save(tmp_path / "bad.rrd")
-    sink = RerunSink(rec)
+    stream = rr.RecordingStream("pagstream", recording_id="bad")
+    stream.save(tmp_path / "bad.rrd")
+    sink = RerunSink(stream)
     with caplog.at_level(logging.WARNING):
         for i in range(3):
             sink.log_symbol("r", i, i, i, symbol=500, base=19)  # no such symbol
@@ -156,9 +160,9 @@ def test_live_rows_give_the_same_rows_as_columns(tmp_path):
     run = read_run(REAL_SUCCESS)
     g = run.encode()
     out = tmp_path / "live.rrd"
-    rec = rr.RecordingStream("pagstream", recording_id="live")
-    rec.save(out)
-    sink = RerunSink(rec)
+    stream = rr.RecordingStream("pagstream", recording_id="live")
+    stream.save(out)
+    sink = RerunSink(stream)
     k = 0
     tr = list(run.transitions)
     for i in range(run.t.size):
@@ -169,7 +173,9 @@ def test_live_rows_give_the_same_rows_as_columns(tmp_path):
             sink.log_symbol("hiro", i, g.time[k], k, int(g.symbol[k]), 19)
             k += 1
         if i % 500 == 0:
-            sink.log_annotation("hiro", i, msg.Annotation(run.t[i], "approach", {"approach": 0.9}, "success", 0.8))
+            sink.log_annotation(
+                "hiro", i, records.Annotation(int(run.t[i]), "approach", {"approach": 0.9}, "success", 0.8)
+            )
     sink.close()
     s = store(out)
     sym = rows(s, "/robots/hiro/grammar/symbol")
@@ -209,8 +215,8 @@ def test_viewer_that_is_absent_or_vanishes_does_not_stop_the_review(tmp_path, vi
             "pagstream",
             "review",
             *map(str, sorted(REAL_SUCCESS.parent.glob("*.mcap"))),
-            "--connect",
-            url,
+            "--rerun",
+            f"connect:{url}",
             "-o",
             str(out),
         ],
@@ -250,3 +256,15 @@ def test_demo_rrd_carries_the_classifier_annotations(demo_rrd):
     assert all(a != b for a, b in zip(texts, texts[1:], strict=False)), "logged on change only"
     final = rows(s, f"{S02}/outcome/predicted").column(f"{S02}/outcome/predicted:TextLog:text").to_pylist()
     assert final[-1][0].startswith("final: success")
+
+
+def test_old_rerun_spellings_still_work_with_a_deprecation_warning(tmp_path):
+    out = tmp_path / "old.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pagstream", "review", str(REAL_SUCCESS), "--connect", "rerun+http://127.0.0.1:1/proxy",
+         "-o", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "--connect is deprecated; use --rerun connect:rerun+http://127.0.0.1:1/proxy" in proc.stderr
+    assert rows(store(out), "/robots/hiro/position/x").num_rows == read_run(REAL_SUCCESS).t.size

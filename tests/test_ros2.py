@@ -6,7 +6,7 @@ import pytest
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from pagstream.cli import main
-from recorders.mcap_io import read_run
+from pagstream.recorders.sources import read_run
 
 from .conftest import RECORDINGS
 from .proc import outputs_by_robot

@@ -5,9 +5,9 @@ import time
 
 import zenoh
 
-from analyzers.live import shard_of
-from analyzers.review import free_port
-from recorders.zenoh_io import zenoh_config
+from pagstream.analyzers.live import shard_of
+from pagstream.analyzers.processes import free_port
+from pagstream.recorders.zenoh_io import zenoh_config
 
 from .conftest import RECORDINGS
 from .proc import finish, last_json, outputs_by_robot, run, start, wait_line

@@ -6,7 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pagstream import Grammar, encode, make_encoder
-from recorders.mcap_io import read_run
+from pagstream.recorders.sources import read_run
 
 from .conftest import REAL_SUCCESS
 

@@ -1,0 +1,455 @@
+"""The commands that drive the pipeline: ``demo``, ``encode``, ``review``, ``train``, ``evaluate``,
+``analyze``, ``bench``.
+
+``register(sub, name, summary)`` declares one command's parser (called by ``pagstream.cli``); each
+runner imports what only it needs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from pagstream import options
+from pagstream.errors import PagstreamError, UsageError
+from pagstream.recordings import FOLDER as BUNDLED
+
+__all__ = ["register"]
+
+
+def _models(spec: list[str] | None) -> dict | None:
+    """Models named by --model (None: no classifier; empty list: the bundled models)."""
+    if spec is None:
+        return None
+    from .model_files import load_models
+
+    return load_models(spec or None)
+
+
+def _paths(recordings: list[str]) -> list[Path]:
+    from pagstream.recorders.sources import recording_paths
+
+    return recording_paths(recordings)
+
+
+def _ros(a: argparse.Namespace):
+    from pagstream.recorders.ros import RosOptions
+
+    return RosOptions.from_args(a)
+
+
+# -- demo, review, encode -----------------------------------------------------------------------
+def demo(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .rerun_sink import RerunTarget
+    from .review import review as log_review
+
+    models = _models(a.model if a.model is not None else [])
+    encoder, base, step = options.encoding(a, models)
+    targets = [RerunTarget("save", a.output)]
+    rep = log_review(
+        _paths([a.recordings]), targets=targets, encoder=encoder, base=base, step=step,
+        recording_id="pagstream-demo", models=models,
+    )  # fmt: skip
+    print(f"{len(rep.runs)} bundled runs, {rep.runs[0].encoder}/DCC{base}, step {step * 1000:g} mm, rolling classifier")
+    print(
+        f"{'run':<32} {'set':<13} {'outcome':<8} {'predicted':<9} {'behavior':>8} {'dur s':>6} {'symbols':>7}"
+        "  per behavior"
+    )
+    right = 0
+    for e, fin, acc in zip(rep.runs, rep.finals, rep.frame_accuracy, strict=True):
+        per = " ".join(f"{b[:3]}={len(s)}" for b, _, s in e.segments())
+        pred = fin.outcome if fin else "-"
+        right += pred == e.run.outcome
+        print(
+            f"{e.run.run_id:<32} {e.run.source:<13} {e.run.outcome or '?':<8} {pred:<9} "
+            f"{'-' if acc is None else f'{acc:.0%}':>8} {e.run.duration_s:6.1f} {e.grammar.symbol.size:7d}  {per}"
+        )
+    accs = [x for x in rep.frame_accuracy if x is not None]
+    print(
+        f"outcome right on {right}/{len(rep.runs)} runs; frame-wise behavior accuracy {np.mean(accs):.1%} "
+        "(the bundled model was trained on these runs: see pagstream evaluate for held-out figures)"
+    )
+    print(f"wrote {a.output} (every run as robots/<run>, plus the codemap); open it with: rerun {a.output}")
+    return 0
+
+
+def _demo_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Run the bundled recordings through the pipeline and the rolling classifier, log them all "
+        "to one Rerun file and print a summary per run. Needs no robot and no network.",
+        epilog="Example: pagstream demo -o demo.rrd && rerun demo.rrd",
+    )
+    p.add_argument("--recordings", default=str(BUNDLED), metavar="DIR", help="folder of .mcap runs (default: bundled)")
+    p.add_argument("-o", "--output", default="pagstream-demo.rrd", metavar="OUT.rrd", help="Rerun file to write")
+    options.models(p, bundled_by_default=True)
+    p.set_defaults(run=demo)
+
+
+def review(a: argparse.Namespace) -> int:
+    from .rerun_sink import RerunTarget
+    from .review import review as log_review
+    from .review import serve_web
+
+    paths = _paths(a.recordings)
+    targets = [RerunTarget.parse(s) for s in a.rerun] + ([RerunTarget("save", a.output)] if a.output else [])
+    web = [t for t in targets if t.kind == "serve-web"]
+    tmp = tempfile.TemporaryDirectory(prefix="pagstream-review-") if web else None
+    if web:
+        targets.append(RerunTarget("save", str(Path(tmp.name) / "review.rrd")))
+    if not targets:
+        targets = [RerunTarget("save", "pagstream-review.rrd")]
+    models = _models(a.model)
+    encoder, base, step = options.encoding(a, models)
+    rep = log_review(paths, targets=targets, encoder=encoder, base=base, step=step, models=models, ros=_ros(a))
+    said = {"save": "wrote {}", "connect": "sent to {}", "spawn": "sent to the spawned viewer"}
+    where = [said[t.kind].format(t.arg or "the default viewer") for t in targets if t.kind in said and t not in web]
+    print(f"{len(rep.runs)} runs as entities robots/<run>; {', '.join(where)}")
+    if rep.warnings:
+        print(f"rerun warnings: {rep.warnings}", file=sys.stderr)
+    if web:
+        from .processes import stop
+
+        proc, url = serve_web(targets[-1].arg, int(web[0].arg), a.grpc_port)
+        try:
+            _wait_for_signal(proc, url)
+        finally:
+            stop(proc)
+            tmp.cleanup()
+    return 0
+
+
+def _wait_for_signal(proc, url: str) -> None:
+    """Block until SIGINT/SIGTERM or until the viewer server ends."""
+    from pagstream.recorders.commands import stop_event
+
+    done = stop_event()
+    print(f"web viewer on 127.0.0.1 only: {url}  (Ctrl-C to stop)", flush=True)
+    while not done.wait(0.5) and proc.poll() is None:
+        pass
+
+
+def _review_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Log recordings to Rerun: every run is an entity robots/<run> of one recording, on the "
+        "timelines 'time' (sample timestamp) and 'sample' (pose sequence number), with the codemap (one row "
+        "per run, successes first). Without -o or --rerun it writes pagstream-review.rrd.",
+        epilog="Example: pagstream review recordings/*.mcap -o review.rrd --encoder ff --base 19; "
+        "pagstream review recordings/ --model --rerun serve-web:9090",
+    )
+    options.recordings(p)
+    p.add_argument("-o", "--output", metavar="OUT.rrd", help="write a Rerun file (same as --rerun save:OUT.rrd)")
+    options.rerun(p, live=False)
+    p.add_argument("--grpc-port", type=int, default=0, metavar="PORT", help="gRPC port for serve-web (default: free)")
+    options.deprecated(p, "--connect", "connect:{}")
+    options.deprecated(p, "--spawn", "spawn", takes_value=False)
+    options.deprecated(p, "--serve-web", "serve-web:{}")
+    options.models(p, bundled_by_default=False)
+    options.encoder(p)
+    options.ros(p)
+    p.set_defaults(run=review)
+
+
+def encode(a: argparse.Namespace) -> int:
+    from .offline import analyze_recordings, encoded_to_json, format_encoded, write_with_grammar
+
+    paths = _paths(a.recordings)
+    if a.output and len(paths) != 1:
+        raise UsageError("-o/--output takes exactly one input recording")
+    encoded = analyze_recordings(paths, a.encoder, a.base, a.step, ros=_ros(a))
+    if a.json:
+        print(json.dumps([encoded_to_json(e) for e in encoded]))
+    else:
+        print("\n".join(format_encoded(e) for e in encoded))
+    if a.output:
+        if len(encoded) != 1:
+            raise UsageError(f"{paths[0]}: -o supports one-robot recordings; this one has {len(encoded)}")
+        counts = write_with_grammar(encoded[0], a.output)
+        print(f"wrote {a.output}: {sum(counts.values())} messages on {len(counts)} topics", file=sys.stderr)
+    return 0
+
+
+def _encode_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Encode each run's position curve and print the grammar of every behavior segment "
+        "(segments come from the transition stream).",
+        epilog="Example: pagstream encode run.mcap --encoder aff --base 19 --step 0.001 -o run-grammar.mcap",
+    )
+    options.recordings(p)
+    options.encoder(p)
+    p.add_argument("--json", action="store_true", help="one JSON array on stdout, one object per run")
+    options.ros(p)
+    p.add_argument(
+        "-o", "--output", metavar="OUT.mcap", help="write a copy of the recording with /pag/<robot>/grammar added"
+    )
+    p.set_defaults(run=encode)
+
+
+# -- train, evaluate ----------------------------------------------------------------------------
+def train(a: argparse.Namespace) -> int:
+    from pagstream.training import expected_fit_warnings, fit_task
+
+    from .evaluate import load_labelled
+    from .model_files import save_model
+
+    runs = load_labelled(_paths(a.recordings), a.encoder, a.base, a.step)
+    with expected_fit_warnings():
+        model = fit_task(runs, a.task, encoder=a.encoder.upper(), base=a.base, step=a.step, tune=not a.no_tune)
+    meta = save_model(model, a.output)
+    print(
+        f"wrote {a.output}: {a.task} model on {model.n_samples} samples from {len(runs)} runs, "
+        f"classes {', '.join(model.classes)}, params {meta['params'] or 'default'}"
+    )
+    return 0
+
+
+def _train_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Train one task's model on the recordings' grammars (hyper-parameters by cross-validation "
+        "on these recordings only) and write it as a safe model file (zip of JSON metadata and a skops archive; "
+        "loading it never runs code). behavior: per segment (needs transitions), also the online tracker; "
+        "outcome: per run, also the online prefix scorer; kind: per failed run (e.g. +x-y+r).",
+        epilog="Example: pagstream train recordings/ --task outcome -o models/outcome.pagmodel",
+    )
+    options.recordings(p)
+    p.add_argument("--task", required=True, choices=["behavior", "outcome", "kind"])
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.pagmodel)")
+    p.add_argument("--no-tune", action="store_true", help="keep default hyper-parameters (no inner CV)")
+    options.encoder(p)
+    p.set_defaults(run=train)
+
+
+def _ks(text: str) -> list[int]:
+    """``2-20`` or ``2,5,10`` -> list of k."""
+    try:
+        if "-" in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            return list(range(lo, hi + 1))
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a range like 2-20 or a list like 2,5,10, not {text!r}") from None
+
+
+def _protocol(a: argparse.Namespace, paths: list[Path]) -> dict:
+    from . import evaluate as ev
+
+    ks = [2, 5, 10] if a.quick else a.ks
+    repeats = 3 if a.quick else a.repeats
+    by_enc = {e: ev.load_labelled(paths, e, a.base, a.step) for e in a.encoders.split(",")}
+    rows = ev.protocol(by_enc, base=a.base, ks=ks, repeats=repeats, progress=not a.json, n_jobs=a.jobs)
+    if not a.json:
+        print(f"paper protocol: k-fold CV for k in {ks[0]}..{ks[-1]} ({len(ks)} values), {repeats} shuffles each")
+        print(ev.format_protocol(rows))
+    return {"ks": list(ks), "repeats": repeats, "paper": ev.PAPER, "rows": rows}
+
+
+def _model_scores(a: argparse.Namespace, models: dict, runs: list) -> dict:
+    from . import evaluate as ev
+
+    out = {}
+    for task, m in models.items():
+        try:
+            res = ev.evaluate_model(m, runs)
+        except PagstreamError as err:
+            res = {"error": str(err)}
+        out[task] = res
+        if not a.json and "error" not in res:
+            print(ev.format_model_scores(task, res))
+    return out
+
+
+def evaluate(a: argparse.Namespace) -> int:
+    from pagstream.training import expected_fit_warnings
+
+    from . import evaluate as ev
+
+    paths = _paths(a.recordings)
+    out: dict = {}
+    with expected_fit_warnings():
+        if a.protocol == "paper":
+            out["protocol"] = _protocol(a, paths)
+        if a.online and a.cv:
+            enc = a.encoders.split(",")[-1]
+            runs = ev.load_labelled(paths, enc, a.base, a.step)
+            out["online_cv"] = ev.cross_validated_online(
+                runs, encoder=enc.upper(), base=a.base, step=a.step, folds=a.cv
+            )
+            if not a.json:
+                print(ev.format_online(out["online_cv"]))
+        elif a.model is not None or a.online:
+            models = _models(a.model or [])
+            runs = ev.load_labelled(paths, *options.encoding(a, models))
+            if a.model is not None:
+                out["models"] = _model_scores(a, models, runs)
+            if a.online:
+                out["online"] = ev.online_metrics(models, runs)
+                if not a.json:
+                    print(ev.format_online(out["online"]))
+    if a.plots:
+        from .plots import evaluation_plots
+
+        out["plots"] = [
+            str(p) for p in evaluation_plots(paths, out, Path(a.plots), a.encoders.split(",")[-1], a.base, a.step)
+        ]
+        if not a.json:
+            print("wrote " + ", ".join(out["plots"]))
+    if not out:
+        raise UsageError("nothing to do: give --protocol paper, --model MODEL, --online and/or --plots DIR")
+    if a.json:
+        print(json.dumps(out))
+    return 0
+
+
+def _evaluate_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="--protocol paper: k-fold cross-validation for every k (default 2..20), 10 shuffles each, "
+        "average/min/max accuracy, for FF and AFF, the paper's alignments and kernels, our methods and a "
+        "length-only baseline, on every data set the recordings form (C real successes, B simulated failures, "
+        "F real failures, and unions). --model: accuracy, balanced accuracy and confusion matrix of model files "
+        "(or a folder of them) on these recordings. --online: the rolling classifier (no transitions used): "
+        "frame-wise behavior accuracy, transition delays, final outcome, failure lead time and false alarms.",
+        epilog="Example: pagstream evaluate imported/ --protocol paper --quick; "
+        "pagstream evaluate held-out/ --model recordings/models --online",
+    )
+    options.recordings(p)
+    p.add_argument("--protocol", choices=["paper"], help="run the paper's cross-validation protocol")
+    options.models(p, bundled_by_default=False)
+    p.add_argument("--online", action="store_true", help="online metrics of the rolling classifier")
+    p.add_argument(
+        "--cv", type=int, metavar="FOLDS", help="with --online: train on the other folds' runs instead of model files"
+    )
+    p.add_argument(
+        "--ks", type=_ks, default=list(range(2, 21)), metavar="K", help="fold counts, e.g. 2-20 (default) or 2,5,10"
+    )
+    p.add_argument("--repeats", type=int, default=10, help="shuffled repeats per k (default: 10)")
+    p.add_argument("--encoders", default="ff,aff", help="comma-separated encoders for the protocol (default: ff,aff)")
+    p.add_argument("--quick", action="store_true", help="k in 2,5,10 with 3 repeats")
+    p.add_argument("--jobs", type=int, default=1, help="processes for the protocol (default: 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--plots", metavar="DIR", help="write PNGs: codemap, confusion matrices (--model), accuracy vs k (--protocol)"
+    )
+    options.encoder(p, policy=False)
+    p.set_defaults(run=evaluate)
+
+
+# -- analyze, bench -----------------------------------------------------------------------------
+def analyze(a: argparse.Namespace) -> int:
+    from .live import serve
+
+    models = _models(a.model if a.model is not None else [])
+    return serve(a, models, *options.encoding(a, models))
+
+
+def _analyze_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Per robot, a streaming encoder and the rolling classifier. Publishes pag/<robot>/grammar "
+        "and pag/<robot>/annotation; a run closes when its outcome arrives or after --idle seconds of silence "
+        '(then a final annotation, "final": true). Bad messages are counted, logged once per robot and kind, '
+        "and skipped. Prints its counters as JSON at exit.",
+        epilog="Example: pagstream analyze --listen tcp/127.0.0.1:7447 --rerun save:live.rrd --record out.mcap",
+    )
+    p.add_argument("--mcap", nargs="+", metavar="REC", help="read recordings instead of zenoh")
+    p.add_argument("--robot", metavar="NAME", help="with --mcap: robot name(s) as in replay")
+    options.models(p, bundled_by_default=True)
+    options.rerun(p, live=True)
+    p.add_argument("--record", metavar="OUT.mcap", help="write inputs and outputs to MCAP")
+    p.add_argument("--robots", metavar="PATTERN", help="robot names to serve, a key-expression chunk (e.g. 'cell1-*')")
+    p.add_argument("--shard", metavar="I/N", help="serve only robots whose stable hash falls in shard I of N")
+    p.add_argument("--idle", type=float, default=5.0, metavar="S", help="close a run after S seconds of silence")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--stats", type=float, metavar="S", help="print counters to stderr every S seconds")
+    options.encoder(p)
+    options.ros(p)
+    options.zenoh(p)
+    p.set_defaults(run=analyze)
+
+
+def bench(a: argparse.Namespace) -> int:
+    from . import bench as b
+
+    if a.hiro:
+        from pagstream.recorders.hiro import find_trials, read_trial
+
+        runs = [read_trial(d)[0] for d in find_trials(a.hiro)]
+        what = f"HIRO trial folders under {', '.join(a.hiro)}"
+    else:
+        from pagstream.recorders.sources import read_runs
+
+        runs = [r for p in _paths(a.recordings or [str(BUNDLED)]) for r in read_runs(p)]
+        what = "recordings " + ", ".join(a.recordings or [str(BUNDLED)])
+    res = b.bench_encoders([r.xyz for r in runs], a.base, quick=a.quick)
+    res.update(b.bench_rerun(runs, a.base, quick=a.quick))
+    res.update(b.bench_rolling(runs, quick=a.quick))
+    res["input"] = what
+    if a.live:
+        res.update(b.bench_live(_paths(a.recordings or [str(BUNDLED)]), robots=a.robots, batch=a.batch))
+    if a.memory:
+        total = 200_000 if a.quick else 1_000_000
+        res.update(b.bench_memory(max(runs, key=lambda r: r.t.size), total=total, first=total // 10))
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    print(f"input: {what}")
+    print(b.format_bench(res))
+    print(b.format_rerun(res))
+    print(b.format_rolling(res))
+    if a.live:
+        print(b.format_live(res))
+    if a.memory:
+        print(b.format_memory(res))
+    return 0
+
+
+def _bench_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Measure encoder throughput (samples/s on one core) against the floor: the numpy work "
+        "no encoder can avoid (arc-length resampling, one projection, argmax), measured in the same run; "
+        "the Rerun sink and the rolling classifier against encoding the same runs; optionally the live path "
+        "over zenoh on 127.0.0.1 against raw zenoh, and memory growth.",
+        epilog="Example: pagstream bench --hiro ../shared/data/hiro --json",
+    )
+    options.recordings(p, required=False)
+    p.add_argument("--hiro", nargs="+", metavar="DIR", help="read HIRO trial folders directly instead")
+    p.add_argument("--base", type=int, choices=[7, 19, 91], default=19, help="DCC alphabet size (default: 19)")
+    p.add_argument("--quick", action="store_true", help="fewer repeats (noisier)")
+    p.add_argument("--live", action="store_true", help="also the live path over zenoh on 127.0.0.1")
+    p.add_argument("--robots", type=int, default=20, help="robots for --live (default: 20)")
+    p.add_argument("--batch", type=int, default=10, metavar="N", help="poses per message for the batched --live run")
+    p.add_argument("--memory", action="store_true", help="also resident memory after 100k vs 1M poses")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=bench)
+
+
+_PARSERS = {
+    "demo": _demo_parser,
+    "review": _review_parser,
+    "encode": _encode_parser,
+    "train": _train_parser,
+    "evaluate": _evaluate_parser,
+    "analyze": _analyze_parser,
+    "bench": _bench_parser,
+}
+
+
+def register(sub, name: str, summary: str) -> None:
+    """Declare command ``name``'s parser on the subparsers ``sub``."""
+    _PARSERS[name](sub, name, summary)

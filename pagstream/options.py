@@ -1,0 +1,117 @@
+"""Command-line options shared by several commands, declared once: the encoding, models, ROS bag
+topics, zenoh sessions and Rerun outputs. Only argparse here: the adapters read the values."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .encoders import DEFAULT_STEP
+
+__all__ = ["recordings", "encoder", "models", "ros", "zenoh", "rerun", "deprecated", "encoding"]
+
+
+def recordings(p: argparse.ArgumentParser, *, required: bool = True) -> None:
+    """Positional recordings (``.mcap`` files, ROS bags or folders of them)."""
+    p.add_argument(
+        "recordings",
+        nargs="+" if required else "*",
+        metavar="REC",
+        help=".mcap recordings, ROS bags or folders of them" + ("" if required else " (default: the bundled ones)"),
+    )
+
+
+def encoder(p: argparse.ArgumentParser, *, policy: bool = True) -> None:
+    """``--encoder``, ``--base``, ``--step``: the encoding (a model's own encoding wins over them)."""
+    if policy:
+        p.add_argument("--encoder", choices=["aff", "ff"], default="aff", help="frame policy (default: aff)")
+    p.add_argument("--base", type=int, choices=[7, 19, 91], default=19, help="DCC alphabet size (default: 19)")
+    p.add_argument(
+        "--step",
+        type=float,
+        default=DEFAULT_STEP,
+        metavar="M",
+        help=f"unit step of arc length in metres (default: {DEFAULT_STEP:g} = 1 mm)",
+    )
+
+
+def models(p: argparse.ArgumentParser, *, bundled_by_default: bool) -> None:
+    """``--model [M ...]``: model files or folders; no value means the bundled models."""
+    default = "the bundled models" if bundled_by_default else "no classifier"
+    p.add_argument(
+        "--model",
+        nargs="*",
+        metavar="MODEL",
+        help=f"model files (.pagmodel) or folders of them; no value: the bundled models (default: {default}); "
+        "the models' encoder, base and step are used",
+    )
+
+
+def ros(p: argparse.ArgumentParser) -> None:
+    """Which topics of a ROS bag hold the poses and the transitions."""
+    g = p.add_argument_group("ROS bags (read directly)")
+    g.add_argument(
+        "--pose-topic", metavar="T", help="PoseStamped, TransformStamped or TFMessage topic (default: the only one)"
+    )
+    g.add_argument("--frame", metavar="F", help="child frame to follow on a TF topic")
+    g.add_argument("--transition-topic", metavar="T", help="std_msgs/msg/String topic: the behavior that starts")
+
+
+def zenoh(p: argparse.ArgumentParser) -> None:
+    """How to open the zenoh session (see ``pagstream.recorders.zenoh_io.open_session``)."""
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--zenoh-config", metavar="FILE.json5", help="zenoh configuration file, used as it is")
+    g.add_argument("--mode", choices=["peer", "client", "router"], help="session mode (default: zenoh's, peer)")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447",
+    )
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on")
+
+
+def rerun(p: argparse.ArgumentParser, *, live: bool) -> None:
+    """``--rerun SPEC`` (repeatable), the one Rerun output syntax of every command that logs to Rerun."""
+    forms = "save:FILE.rrd, connect[:URL], spawn" + ("" if live else " or serve-web:PORT (127.0.0.1 only)")
+    p.add_argument(
+        "--rerun",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help=f"log to Rerun: {forms}; repeat for several (connect's default URL: rerun+http://127.0.0.1:9876/proxy)",
+    )
+
+
+class _Deprecated(argparse.Action):
+    """An old spelling that still works for one release: it warns and appends ``--rerun`` specs."""
+
+    def __init__(self, *args, spec: str, **kwargs):
+        self.spec = spec
+        super().__init__(*args, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        spec = self.spec.format(values)
+        print(f"pagstream: warning: {option_string} is deprecated; use --rerun {spec}", file=sys.stderr)
+        namespace.rerun = [*(namespace.rerun or []), spec]
+
+
+def deprecated(p: argparse.ArgumentParser, flag: str, spec: str, *, takes_value: bool = True) -> None:
+    """Keep ``flag`` working as ``--rerun spec`` (``{}`` is replaced by the flag's value)."""
+    p.add_argument(
+        flag,
+        action=_Deprecated,
+        spec=spec,
+        nargs=None if takes_value else 0,
+        metavar="VALUE" if takes_value else None,
+        help=f"deprecated: use --rerun {spec.format('...')}",
+    )
+
+
+def encoding(args: argparse.Namespace, loaded: dict | None) -> tuple[str, int, float]:
+    """``(encoder, base, step)``: the models' own encoding when models are loaded, else the options'."""
+    if loaded:
+        m = next(iter(loaded.values()))
+        return m.encoder.lower(), m.base, m.step
+    return getattr(args, "encoder", "aff"), args.base, args.step

@@ -1,0 +1,318 @@
+"""The per-robot pipeline: records in, events out. Review, evaluation, the bench and the live
+analyzer all drive this one object; they differ only in where records come from and where events go.
+
+``RobotPipeline.push(record)`` takes one input record (``Pose``, ``PoseBatch``, ``Transition``,
+``Wrench``, ``Outcome``) and returns ``Event``s: the poses it accepted, the grammar ``Symbol``s they
+completed, the rolling classifier's ``Annotation`` after each, the transitions and wrenches passed
+through, and a ``Fault`` for every pose it refused. ``flush()`` ends the run (the final annotation).
+Every pose is checked once, here:
+
+* non-finite coordinates are refused (``nonfinite``), and so are coordinates beyond
+  ``MAX_COORDINATE`` (``out_of_range``: 100 km, where float64 still resolves 15 pm);
+* a time not later than the last accepted one is refused (``duplicate`` / ``backwards``);
+* a time more than ``max_gap_s`` after the last accepted pose *and* more than ``max_ahead_s`` ahead
+  of the receive clock (when the caller gives one) is refused as ``future`` instead of being
+  adopted; without a receive clock such a pose is held until the next one shows whether the robot's
+  clock really moved on (then both are accepted) or not (then only the held pose is lost). One
+  far-future stamp therefore costs one pose, not the rest of the run.
+
+The batch function is, by definition, one push of every pose as a ``PoseBatch`` followed by
+``flush``; any chunking gives the same events (a property test proves it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from .encoders import DEFAULT_MAX_JUMP, DEFAULT_STEP, Grammar, make_encoder
+from .records import Annotation, Outcome, Pose, PoseBatch, Symbol, Transition, Wrench
+from .run import Run
+
+if TYPE_CHECKING:  # the classifier brings scikit-learn; a pipeline without one does not need it
+    from .classifiers import RollingClassifier
+
+__all__ = ["Fault", "Event", "RobotPipeline", "RunResult", "collect", "analyze_run", "FAULT_KINDS", "MAX_COORDINATE"]
+
+FAULT_KINDS = ("nonfinite", "out_of_range", "duplicate", "backwards", "future", "jump")
+MAX_COORDINATE = 1e5
+"""Workspace bound, metres: a coordinate beyond it is refused (``out_of_range``), not encoded."""
+
+
+class Fault(NamedTuple):
+    """Input the pipeline refused (``count`` poses of one ``kind``, see ``FAULT_KINDS``), or, for
+    ``jump``, the samples it bridged as a change of reference (counted when the run ends)."""
+
+    kind: str
+    count: int = 1
+    detail: str = ""
+
+
+class Event(NamedTuple):
+    """Something the pipeline produced, at pose sample ``sample`` (0-based, per run).
+
+    ``record`` is a ``Pose`` or ``PoseBatch`` (accepted poses; a batch's first pose is ``sample``),
+    a ``Symbol``, an ``Annotation``, a ``Transition``, a ``Wrench`` or a ``Fault``."""
+
+    sample: int
+    record: Any
+
+
+class RobotPipeline:
+    """One robot's run: streaming encoder, optional rolling classifier, pose checks.
+
+    Parameters
+    ----------
+    encoder : {"aff", "ff"}
+    base : {7, 19, 91}
+    step : float
+        Unit step of arc length, metres.
+    max_jump : float
+        A sample further than this from the previous one (metres) is a change of reference, bridged.
+    classifier : RollingClassifier or None
+        Annotates after every symbol when given.
+    max_gap_s, max_ahead_s : float
+        Bounds of the far-future check (seconds after the last accepted pose; ahead of the receive clock).
+    """
+
+    def __init__(
+        self,
+        encoder: str = "aff",
+        base: int = 19,
+        step: float = DEFAULT_STEP,
+        *,
+        max_jump: float = DEFAULT_MAX_JUMP,
+        classifier: RollingClassifier | None = None,
+        max_gap_s: float = 60.0,
+        max_ahead_s: float = 3600.0,
+    ):
+        self.encoder = encoder
+        self.base = base
+        self.step = step
+        self.max_jump = max_jump
+        self.classifier = classifier
+        self.max_gap_s = max_gap_s
+        self.max_ahead_s = max_ahead_s
+        self._enc = make_encoder(encoder, base, step, max_jump)
+        self._name = self._enc.name
+        self._gap = int(max_gap_s * 1e9)
+        self._ahead = int(max_ahead_s * 1e9)
+        self.symbols = 0  # grammar index, across runs
+        self.runs = 0
+        self.poses = 0
+        self.jumps = 0  # samples bridged as a change of reference, over finished runs
+        self._open = False
+        self._sample = 0  # accepted poses in this run
+        self._last_t: int | None = None
+        self._held: Pose | None = None
+
+    @property
+    def run_open(self) -> bool:
+        return self._open
+
+    @property
+    def sample(self) -> int:
+        """Index of the latest accepted pose of the run (0 before any)."""
+        return max(self._sample - 1, 0)
+
+    @property
+    def last_time(self) -> int | None:
+        """Time of the latest accepted pose (ns), None before any."""
+        return self._last_t
+
+    # -- input ----------------------------------------------------------------------------
+    def push(self, record, received_ns: int | None = None) -> list[Event]:
+        """Events for one input record; ``received_ns`` is the receive clock (ns), when known."""
+        kind = type(record)
+        if kind is Pose:
+            return self._pose(record, received_ns)
+        if kind is PoseBatch:
+            return self._batch(record, received_ns)
+        if kind is Transition or kind is Wrench:
+            return [Event(self.sample, record)]
+        if kind is Outcome:
+            return self.flush()
+        raise TypeError(f"RobotPipeline.push takes input records, not {kind.__name__}")
+
+    def _refusal(self, t: int, received_ns: int | None) -> str | None:
+        """Why a finite pose at ``t`` is refused, or "hold"/None (accepted)."""
+        last = self._last_t
+        if last is not None and t <= last:
+            return "duplicate" if t == last else "backwards"
+        if received_ns is not None and t - received_ns > self._ahead and (last is None or t - last > self._gap):
+            return "future"
+        if last is not None and t - last > self._gap and received_ns is None:
+            return "hold"
+        return None
+
+    def _pose(self, p: Pose, received_ns: int | None) -> list[Event]:
+        x, y, z = p.xyz
+        if not (x - x == 0 and y - y == 0 and z - z == 0):
+            return [Event(self.sample, Fault("nonfinite"))]
+        if not (
+            -MAX_COORDINATE <= x <= MAX_COORDINATE
+            and -MAX_COORDINATE <= y <= MAX_COORDINATE
+            and -MAX_COORDINATE <= z <= MAX_COORDINATE
+        ):
+            return [Event(self.sample, Fault("out_of_range"))]
+        out: list[Event] = []
+        if self._held is not None:
+            held, self._held = self._held, None
+            if p.t_ns > held.t_ns:
+                out += self._accept(held)
+            else:
+                out.append(Event(self.sample, Fault("future", 1, f"t={held.t_ns} ns")))
+        why = self._refusal(p.t_ns, received_ns)
+        if why is None:
+            out += self._accept(p)
+        elif why == "hold":
+            self._held = p
+        else:
+            out.append(Event(self.sample, Fault(why)))
+        return out
+
+    def _accept(self, p: Pose) -> list[Event]:
+        self._last_t = p.t_ns
+        self._open_run()
+        self._sample += 1
+        self.poses += 1
+        out = [Event(self._sample - 1, p)]
+        g = self._enc.push(p.t_ns, p.xyz)
+        if g.symbol.size:
+            out += self._symbols(g)
+        return out
+
+    def _batch(self, b: PoseBatch, received_ns: int | None) -> list[Event]:
+        t = b.t_ns
+        n = t.shape[0]
+        if not n:
+            return []
+        last = self._last_t
+        fast = (
+            self._held is None
+            and bool((np.abs(b.xyz) <= MAX_COORDINATE).all())
+            and (last is None or int(t[0]) > last)
+            and (last is None or int(t[0]) - last <= self._gap)
+            and (n == 1 or bool((np.diff(t) > 0).all()) and int(np.diff(t).max()) <= self._gap)
+            and (received_ns is None or int(t[-1]) - received_ns <= self._ahead)
+        )
+        if not fast:  # anything unusual: pose by pose, the same checks as single poses
+            out: list[Event] = []
+            for pose in b.poses():
+                out += self._pose(pose, received_ns)
+            return out
+        self._last_t = int(t[-1])
+        self._open_run()
+        first = self._sample
+        self._sample += n
+        self.poses += n
+        out = [Event(first, b)]
+        g = self._enc.push(t, b.xyz)
+        if g.symbol.size:
+            out += self._symbols(g)
+        return out
+
+    def _open_run(self) -> None:
+        if not self._open:
+            self._open, self._sample = True, 0
+            self.runs += 1
+
+    def _symbols(self, g) -> list[Event]:
+        """Symbol (and annotation) events. The encoder sees exactly the accepted poses of the run,
+        so its sample index is the run's."""
+        out: list[Event] = []
+        samples = g.sample.tolist()
+        anns = self.classifier.push(g.symbol, g.time) if self.classifier is not None else None
+        for k, (s, t, sample) in enumerate(zip(g.symbol.tolist(), g.time.tolist(), samples, strict=True)):
+            out.append(Event(sample, Symbol(t, self.symbols, s, self._name, self.base)))
+            self.symbols += 1
+            if anns is not None:
+                out.append(Event(sample, anns[k]))
+        return out
+
+    # -- end of a run -----------------------------------------------------------------------
+    def flush(self) -> list[Event]:
+        """End the current run: a held pose is accepted, then the final annotation (whole-run
+        outcome, ``final=True``) at the last pose; the state is reset for the next run."""
+        out: list[Event] = []
+        if self._held is not None:
+            held, self._held = self._held, None
+            out += self._accept(held)
+        if not self._open:
+            return out
+        self._open = False
+        self._enc.flush()
+        jumps = self._enc.run_stats.get("jumps", 0)
+        self.jumps += jumps
+        if jumps:
+            out.append(Event(self.sample, Fault("jump", jumps, "bridged: a change of reference, not motion")))
+        if self.classifier is not None and self._last_t is not None:
+            out += [Event(self.sample, a) for a in self.classifier.flush(self._last_t)]
+        self._last_t = None
+        return out
+
+    def stats(self) -> dict[str, int]:
+        return {"runs": self.runs, "poses": self.poses, "symbols": self.symbols, "jumps": self.jumps}
+
+
+@dataclass
+class RunResult:
+    """A run's events as columns: what review, evaluation and the bench read."""
+
+    sample: np.ndarray  # (n,) accepted pose samples
+    t_ns: np.ndarray  # (n,) their times
+    xyz: np.ndarray  # (n, 3) metres
+    grammar: Grammar  # symbols, the sample that completed each, its time
+    annotations: list[Annotation] = field(default_factory=list)  # one per symbol (with a classifier)
+    annotation_sample: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    final: Annotation | None = None
+    faults: dict[str, int] = field(default_factory=dict)
+
+
+def collect(events: list[Event]) -> RunResult:
+    """Columns from the events of one run (as ``push`` and ``flush`` returned them, in order)."""
+    samples, times, xyz = [], [], []
+    sym, sym_sample, sym_t, anns, ann_sample = [], [], [], [], []
+    final, faults = None, {}
+    for sample, r in events:
+        kind = type(r)
+        if kind is PoseBatch:
+            samples.append(np.arange(sample, sample + len(r)))
+            times.append(r.t_ns)
+            xyz.append(r.xyz)
+        elif kind is Pose:
+            samples.append(np.array([sample]))
+            times.append(np.array([r.t_ns]))
+            xyz.append(np.array([r.xyz], dtype=float))
+        elif kind is Symbol:
+            sym.append(r.symbol)
+            sym_sample.append(sample)
+            sym_t.append(r.t_ns)
+        elif kind is Annotation:
+            if r.final:
+                final = r
+            else:
+                anns.append(r)
+                ann_sample.append(sample)
+        elif kind is Fault:
+            faults[r.kind] = faults.get(r.kind, 0) + r.count
+    cat = np.concatenate
+    return RunResult(
+        sample=cat(samples).astype(np.int64) if samples else np.zeros(0, np.int64),
+        t_ns=cat(times).astype(np.int64) if times else np.zeros(0, np.int64),
+        xyz=cat(xyz).reshape(-1, 3) if xyz else np.zeros((0, 3)),
+        grammar=Grammar(np.array(sym, np.int64), np.array(sym_sample, np.int64), np.array(sym_t, np.int64)),
+        annotations=anns,
+        annotation_sample=np.array(ann_sample, np.int64),
+        final=final,
+        faults=faults,
+    )
+
+
+def analyze_run(run: Run, pipeline: RobotPipeline) -> RunResult:
+    """A recorded run through a pipeline (its poses as one batch, then the end of the run)."""
+    if not run.t.size:
+        return collect(pipeline.flush())
+    return collect(pipeline.push(PoseBatch(run.t, run.xyz, run.quat, run.frame_id)) + pipeline.flush())

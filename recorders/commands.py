@@ -1,0 +1,284 @@
+"""The commands built on the recorders: ``import``, ``replay``, ``record``, ``recover``, ``router``.
+
+``register(sub, name, summary)`` declares one command's parser (called by ``pagstream.cli``); each
+runner imports what only it needs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from pagstream import options
+from pagstream.errors import OutputError, PagstreamError
+
+__all__ = ["register", "stop_event"]
+
+log = logging.getLogger("pagstream")
+
+
+def stop_event() -> threading.Event:
+    """An Event set by SIGINT/SIGTERM, so long-running commands finish their files cleanly."""
+    ev = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: ev.set())
+    return ev
+
+
+def output_folder(path: str) -> Path:
+    """A folder to write into, created if needed; OutputError naming it when it cannot be."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{out}: cannot create the output folder ({err.strerror or err})") from None
+    return out
+
+
+# -- import -----------------------------------------------------------------------------------
+def import_hiro(a: argparse.Namespace) -> int:
+    from .hiro import import_trials
+
+    report = import_trials(a.dirs, output_folder(a.output), outcome=a.outcome, progress=not a.quiet)
+    for w in report.warnings:
+        log.warning("%s", w)
+    for e in report.errors:
+        print(f"pagstream: error: {e}", file=sys.stderr)
+    sets = ", ".join(f"{k} {v}" for k, v in sorted(report.by_source.items()))
+    print(
+        f"imported {len(report.written)} trials ({sets or 'none'}), {report.samples:,} poses, into {a.output}; "
+        f"{len(report.warnings)} warnings, {len(report.errors)} errors"
+    )
+    return 2 if report.errors else 0
+
+
+def import_ros(a: argparse.Namespace) -> int:
+    from .mcap_io import write_run
+    from .ros import RosOptions, ros_run
+
+    out = output_folder(a.output)
+    errors = 0
+    for bag in a.bags:
+        try:
+            run = ros_run(bag, RosOptions.from_args(a))
+        except PagstreamError as err:
+            print(f"pagstream: error: {err}", file=sys.stderr)
+            errors += 1
+            continue
+        dest = out / f"{run.run_id}.mcap"
+        write_run(run, dest)
+        print(f"{bag} -> {dest}: {run.t.size} poses, {len(run.transitions)} transitions, robot {run.robot}")
+    return 2 if errors else 0
+
+
+def _import_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name, help=summary, description="Convert recordings of other formats to one pagstream MCAP per run."
+    )
+    isub = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    h = isub.add_parser(
+        "hiro",
+        help="HIRO trial folders (R_CartPos.dat, R_State.dat, R_Torques.dat)",
+        description="Import HIRO trial folders, one MCAP per trial. A folder that holds no .dat files is "
+        "searched for trial folders, so the data set's top folder works. Outcome comes from the set folder "
+        "(real_success, real_failure, sim_failure) unless --outcome is given. Bad folders are reported "
+        "(exit code 2) and the others still imported.",
+        epilog="Example: pagstream import hiro ../shared/data/hiro -o imported/",
+    )
+    h.add_argument("dirs", nargs="+", metavar="DIR", help="trial folders, set folders or the data set folder")
+    h.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="folder for the .mcap files")
+    h.add_argument("--outcome", choices=["success", "failure"], help="ground truth for every trial (overrides the set)")
+    h.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    h.set_defaults(run=import_hiro)
+    for kind, ext, what in (
+        ("ros2", "mcap", "ROS 2 MCAP bags (ros2 bag record -s mcap)"),
+        ("ros1", "bag", "ROS 1 .bag files (read with rosbags; no ROS install needed)"),
+    ):
+        r = isub.add_parser(
+            kind,
+            help=what,
+            description=f"Convert {what} to pagstream recordings: poses from a PoseStamped, TransformStamped or "
+            "TFMessage topic (--frame picks the child frame), behavior transitions from a std_msgs/msg/String "
+            "topic. An unknown type or a missing topic is an error that lists the bag's topics.",
+            epilog=f"Example: pagstream import {kind} run.{ext} --pose-topic /ee_pose --transition-topic /behavior "
+            "-o out/",
+        )
+        r.add_argument("bags", nargs="+", metavar=f"BAG.{ext}")
+        r.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
+        r.add_argument("--robot", dest="ros_robot", metavar="NAME", help="robot name (default: the bag's file name)")
+        r.add_argument("--outcome", choices=["success", "failure"], help="ground truth of the run, when known")
+        options.ros(r)
+        r.set_defaults(run=import_ros)
+
+
+# -- replay, record, recover, router ------------------------------------------------------------
+def replay(a: argparse.Namespace) -> int:
+    from .replay import replay as play
+    from .sources import recording_paths
+    from .zenoh_io import open_session
+
+    paths = recording_paths(a.recordings)
+    stop = stop_event()
+    with open_session(a) as session:
+        sent = play(
+            session,
+            paths,
+            rate=a.rate,
+            rename=a.robot,
+            loops=a.loop,
+            batch=a.batch,
+            stagger=a.stagger,
+            wait=a.wait,
+            stop=stop,
+        )
+    if a.json:
+        print(json.dumps({"sent": sent}))
+    else:
+        robots = sorted({k.split("/")[1] for k in sent})
+        print(f"sent {sum(sent.values())} messages for {len(robots)} robots ({', '.join(robots)})")
+        for k in sorted(sent):
+            print(f"  {k}: {sent[k]}")
+    return 0
+
+
+def _replay_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Publish each recording's streams on pag/<robot>/... with the recorded timing scaled by "
+        "--rate. Several recordings play at once as several robots (robot-<i> when names collide). Every "
+        "publisher waits for a subscriber; puts are reliable with congestion control BLOCK.",
+        epilog="Example: pagstream replay recordings/*.mcap --rate 0 --connect tcp/127.0.0.1:7447",
+    )
+    options.recordings(p)
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast; 0 = as fast as taken)")
+    p.add_argument("--robot", metavar="NAME", help="publish as NAME (several recordings: NAME-<i>)")
+    p.add_argument("--loop", type=int, default=1, metavar="N", help="play N times, timestamps moving on")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        metavar="N",
+        help="send poses N per message on pag/<robot>/poses (pag.PoseBatch); 1 = one pose per pag/<robot>/pose",
+    )
+    p.add_argument(
+        "--stagger",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="start robot i of n i/n*S seconds (recording time) later, so robots are not in lockstep",
+    )
+    p.add_argument("--wait", type=float, default=10.0, metavar="S", help="seconds to wait for subscribers")
+    p.add_argument("--json", action="store_true", help="print the counts as JSON")
+    options.zenoh(p)
+    p.set_defaults(run=replay)
+
+
+def record(a: argparse.Namespace) -> int:
+    from .record import record as rec
+    from .zenoh_io import open_session
+
+    stop = stop_event()
+    with open_session(a) as session:
+        counts = rec(
+            session,
+            a.output,
+            key=a.key,
+            duration=a.duration,
+            stop=stop,
+            on_start=lambda: print(f"recording {a.key} to {a.output}", file=sys.stderr, flush=True),
+        )
+    if a.json:
+        print(json.dumps({"recorded": counts}))
+    else:
+        print(f"wrote {a.output}: {sum(counts.values())} messages on {len(counts)} topics")
+        for k in sorted(counts):
+            print(f"  {k}: {counts[k]}")
+    return 0
+
+
+def _record_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Record zenoh samples (inputs and the analyzer's outputs) to MCAP with the design's schemas. "
+        "SIGINT/SIGTERM finish the file; chunks are closed every 0.5 s, so after a SIGKILL `pagstream recover` "
+        "salvages all but at most the last second.",
+        epilog="Example: pagstream record -o run.mcap --duration 60 --listen tcp/127.0.0.1:7447",
+    )
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mcap")
+    p.add_argument("--key", default="pag/**", help="key expression to record (default: pag/**)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--json", action="store_true", help="print the counts as JSON")
+    options.zenoh(p)
+    p.set_defaults(run=record)
+
+
+def recover(a: argparse.Namespace) -> int:
+    from .record import recover as salvage
+
+    n, err = salvage(a.broken, a.output)
+    print(f"wrote {a.output}: {n} messages salvaged from {a.broken}" + (f" (reading stopped at: {err})" if err else ""))
+    return 0
+
+
+def _recover_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Read every complete chunk of a truncated MCAP file and write them to a new, finished file.",
+        epilog="Example: pagstream recover broken.mcap -o fixed.mcap",
+    )
+    p.add_argument("broken", metavar="BROKEN.mcap")
+    p.add_argument("-o", "--output", required=True, metavar="FIXED.mcap")
+    p.set_defaults(run=recover)
+
+
+def router(a: argparse.Namespace) -> int:
+    from .zenoh_io import open_session
+
+    if not a.listen and not a.zenoh_config:
+        raise PagstreamError(
+            "router needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447 on a plant network) or --zenoh-config"
+        )
+    stop = stop_event()
+    with open_session(a, mode="router") as session:
+        where = ", ".join(a.listen) or "the configured endpoints"
+        print(f"zenoh router {session.info.zid()} listening on {where}", file=sys.stderr, flush=True)
+        t_end = None if a.duration is None else time.monotonic() + a.duration
+        while not stop.wait(0.2) and (t_end is None or time.monotonic() < t_end):
+            pass
+    return 0
+
+
+def _router_parser(sub, name: str, summary: str) -> None:
+    p = sub.add_parser(
+        name,
+        help=summary,
+        description="Run a zenoh session in router mode (no zenohd binary needed). Robots, recorders and "
+        "analyzers connect to it in client or peer mode with --connect.",
+        epilog="Example: pagstream router --listen tcp/127.0.0.1:7447",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    options.zenoh(p)
+    p.set_defaults(run=router)
+
+
+_PARSERS = {
+    "import": _import_parser,
+    "replay": _replay_parser,
+    "record": _record_parser,
+    "recover": _recover_parser,
+    "router": _router_parser,
+}
+
+
+def register(sub, name: str, summary: str) -> None:
+    """Declare command ``name``'s parser on the subparsers ``sub``."""
+    _PARSERS[name](sub, name, summary)
