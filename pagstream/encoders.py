@@ -17,15 +17,37 @@ Decisions:
 * **Rest emits nothing.** A symbol is a unit of path, not of time: a robot that does not move
   completes no step. The null symbol (row 0) keeps the paper's numbering and is never emitted.
 * **Non-finite samples** (NaN/inf in time or position) are dropped and counted in ``stats``.
+* **Out-of-range samples**: a position with ``|x|``, ``|y|`` or ``|z|`` above ``max_coordinate``
+  metres (default 10^5, ``DEFAULT_MAX_COORDINATE``) is no pose of a robot arm. It is dropped and
+  counted (``out_of_range``) like a non-finite one: it never becomes the reference point.
 * **Duplicate or backwards timestamps** (not later than the last accepted sample) are dropped and
   counted; the first sample with a time is kept.
 * **Jumps**: a sample more than ``max_jump`` metres from the previous accepted one is a change of
   reference, not motion (the HIRO logger jumps ~56 mm in one 5 ms sample at the start of the
   rotation; the fastest real motion in the data is 0.35 mm per sample). It is counted and bridged:
-  every later sample is shifted so the jump contributes no path.
+  the curve is built from raw displacements, ``bridged_i = bridged_{i-1} + (x_i - x_{i-1})``, and a
+  jump's displacement is left out, so it adds no path and the curve goes on from where it was.
+  Only differences of consecutive raw samples enter the curve, never a running offset, so no
+  rounding of large coordinates can turn into path.
 * **Straight lines**: where ``t_{j-1}`` and ``t_j`` are parallel the normal is undefined; the last
   defined normal is kept (re-orthogonalised to ``t_j``). Before any is defined, the first frame's
   normal is the world axis least aligned with ``t_0``, made orthogonal to it.
+
+Output bound. Compiled code does not check indices, so what one sample can write is bounded, and
+the bound is checked as well. A sample completes the unit steps ``j`` with
+``s_prev < j * step <= s_prev + chord``, at most ``floor(chord / step) + 1`` of them. An accepted
+sample is a jump (no chord) or moves the bridged point by its raw displacement ``d``, and its chord
+length is the very ``|d|`` the jump test compared, so it is at most ``max_jump`` exactly, however
+large the coordinates. The only rounding left is in the arc length ``s`` and in ``j * step``, under
+one step in all while ``s`` stays below ``step * 2**50`` (10^12 m of path for a 1 mm step). Hence
+one sample completes at most ``room = floor(max_jump / step) + 2`` symbols (``+1`` as its chord
+need not start on a step boundary, ``+1`` for rounding), and ``push`` reserves that much.
+
+Memory safety does not rest on this argument: before a sample touches any state the kernel checks
+that the output left can hold every step it could complete (one comparison, ``j * step`` being
+monotone in ``j``), else it stops *before* the sample and ``push`` grows the buffers and resumes,
+so no sample is ever half processed and streaming still equals batch. Every write is also guarded
+by its own index check.
 """
 
 from __future__ import annotations
@@ -43,6 +65,7 @@ from .errors import EncodingError
 __all__ = [
     "DEFAULT_STEP",
     "DEFAULT_MAX_JUMP",
+    "DEFAULT_MAX_COORDINATE",
     "Grammar",
     "FfEncoder",
     "AffEncoder",
@@ -59,6 +82,14 @@ while a 30-50 mm simulated trial still gives 30-50 symbols and a real trial 150-
 
 DEFAULT_MAX_JUMP = 1e-2
 """Default jump threshold, metres per sample: 10 mm in 5 ms is 2 m/s, beyond what the arm does."""
+
+DEFAULT_MAX_COORDINATE = 1e5
+"""Default workspace bound, metres per coordinate: a sample with ``|x|``, ``|y|`` or ``|z|`` above it
+is rejected (``out_of_range``). No end effector is 100 km from its frame's origin, so such a value
+is a corrupt or hostile sample. Float64 spacing at 10^5 m is 1.5e-11 m (2**-36), far below any
+unit step, so differences of in-range samples, and the curve built from them, stay exact to well
+under a nanometre. An encoder refuses a bound whose float spacing exceeds a hundredth of its step."""
+
 
 class Grammar(NamedTuple):
     """Symbols with the input sample that completed each one.
@@ -93,13 +124,14 @@ _PARALLEL = 1e-12  # |t_{j-1} x t_j| below this: the normal is undefined
 _MIN_CHORD = 1e-9  # metres; a chord this short has no direction
 
 # Slots of the encoder state arrays shared with the kernel.
-_F_RAW, _F_OFF, _F_X, _F_P, _F_T, _F_N, _F_NV, _F_FT, _F_FN, _F_FB, _F_S = 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30
-_F_STEP, _F_MAX_JUMP, _F_COS_A, _F_DIRS = 31, 32, 33, 34  # parameters, then the base: (3,) per direction
-_I_SAMPLES, _I_ACCEPTED, _I_NONFINITE, _I_BACKWARDS, _I_JUMPS = 0, 1, 2, 3, 4
-_I_HAS_T, _I_HAS_X, _I_HAS_TAN, _I_NEXT_J, _I_N_IN = 5, 6, 7, 8, 9
-_I_ADAPTIVE, _I_ROOM, _I_N_DIRS, _I_USED, _I_FRAMES = 10, 11, 12, 13, 14
-_I_SIZE = 15
-_STAT_NAMES = ("samples", "accepted", "nonfinite", "backwards", "jumps")
+_F_RAW, _F_X, _F_P, _F_T, _F_N, _F_NV, _F_FT, _F_FN, _F_FB, _F_S = 0, 3, 6, 9, 12, 15, 18, 21, 24, 27
+_F_STEP, _F_MAX_JUMP, _F_COS_A, _F_MAX_COORD, _F_DIRS = 28, 29, 30, 31, 32  # parameters, then (3,) per direction
+_I_SAMPLES, _I_ACCEPTED, _I_NONFINITE, _I_BACKWARDS, _I_JUMPS, _I_OUT_OF_RANGE = 0, 1, 2, 3, 4, 5
+_I_HAS_T, _I_HAS_X, _I_HAS_TAN, _I_NEXT_J, _I_N_IN = 6, 7, 8, 9, 10
+_I_ADAPTIVE, _I_N_DIRS, _I_USED, _I_FRAMES, _I_STOPS = 11, 12, 13, 14, 15
+_I_SIZE = 16
+_STAT_NAMES = ("samples", "accepted", "nonfinite", "backwards", "jumps", "out_of_range")
+_ERR_SHAPES, _ERR_STATE, _ERR_BOUND = -1, -2, -3  # kernel return codes
 
 
 @numba.njit(cache=True, nogil=True)
@@ -126,58 +158,95 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
 
     Sequential by construction, so any chunking of the same samples does the same float operations
     in the same order. Writes symbols and sample indices to ``out[0]``/``out[1]``, their times to
-    ``tbuf[1:]`` and, when ``frames`` has rows, each unit step's frame (t, n, b) to ``frames``. Stops
-    early, before a sample, when fewer than ``st[_I_ROOM]`` output slots are left. Returns the number of
-    symbols written (-1 when the shapes do not match); samples consumed and frames written go to ``st``.
+    ``tbuf[1:]`` and, when ``frames`` has rows, each unit step's frame (t, n, b) to ``frames``.
+
+    Memory safety (numba does not check indices): the shapes of every array are checked on entry,
+    and before a sample changes any state the kernel checks that the output slots left (in ``out``,
+    ``tbuf`` and ``frames``) can hold every unit step it can complete; a sample completes the steps
+    ``j >= next_j`` with ``j * step <= s1``, one write at most each, and ``j * step`` is monotone in
+    ``j``, so "more than ``left``" is the single test ``lim <= s1`` with ``lim = (next_j + left) *
+    step`` (``next_j`` and ``left`` change only when steps are completed; ``lim`` is recomputed
+    then). If it does not fit the kernel stops *before* the sample (nothing of it processed,
+    ``st[_I_STOPS]`` counts the stop) and the caller grows the buffers and resumes. The module docstring shows why one
+    sample completes at most ``floor(max_jump / step) + 2`` steps, the room ``push`` reserves; the
+    check does not depend on that proof. Each write is guarded as well: if a guard ever failed
+    (it cannot after the check) the kernel returns ``_ERR_BOUND`` instead of writing.
+
+    Returns the number of symbols written, or ``_ERR_SHAPES`` when ``t``/``xyz`` do not match,
+    ``_ERR_STATE`` when the state or output arrays are malformed, ``_ERR_BOUND`` as above. Samples
+    consumed and frames written go to ``st``.
     """
     n = xyz.shape[0]
     if t.shape[0] != n or xyz.shape[1] != 3:
-        return -1
-    step, max_jump, cos_a = f[_F_STEP], f[_F_MAX_JUMP], f[_F_COS_A]
-    adaptive = st[_I_ADAPTIVE] != 0
-    stop_room = st[_I_ROOM]
+        return _ERR_SHAPES
+    if st.shape[0] < _I_SIZE or out.shape[0] < 2 or tbuf.shape[0] < 1:
+        return _ERR_STATE
     n_dirs = st[_I_N_DIRS]
+    if n_dirs < 1 or f.shape[0] < _F_DIRS + 3 * n_dirs or (frames.shape[0] > 0 and frames.shape[1] < 9):
+        return _ERR_STATE
+    step, max_jump, cos_a, max_c = f[_F_STEP], f[_F_MAX_JUMP], f[_F_COS_A], f[_F_MAX_COORD]
+    adaptive = st[_I_ADAPTIVE] != 0
     first = st[_I_N_IN]
+    cap = min(out.shape[1], tbuf.shape[0] - 1)  # symbol k goes to out[:, k] and tbuf[k + 1]
+    want_frames = frames.shape[0] > 0
+    fcap = frames.shape[0]
     n_out = 0
     n_fr = 0
-    want_frames = frames.shape[0] > 0
-    cap = out.shape[1]
+    # a sample reaching s1 >= lim would complete more unit steps than the output left can hold;
+    # lim only changes when steps are completed, so it is recomputed then
+    left = min(cap, fcap) if want_frames else cap
+    lim = (st[_I_NEXT_J] + left) * step
     i = 0
     while i < n:
-        if cap - n_out < stop_room:
-            break
         x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
         tv = t[i]
-        i += 1
-        st[_I_SAMPLES] += 1
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or tv - tv != 0:
-            st[_I_NONFINITE] += 1
+        if not (abs(x) <= max_c and abs(y) <= max_c and abs(z) <= max_c) or tv - tv != 0:  # also NaN/inf
+            st[_I_SAMPLES] += 1
+            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and tv - tv == 0:
+                st[_I_OUT_OF_RANGE] += 1
+            else:
+                st[_I_NONFINITE] += 1
+            i += 1
             continue
         if st[_I_HAS_T] and not tv > tbuf[0]:
+            st[_I_SAMPLES] += 1
             st[_I_BACKWARDS] += 1
+            i += 1
             continue
-        tbuf[0] = tv
-        st[_I_HAS_T] = 1
-        st[_I_ACCEPTED] += 1
-        if st[_I_HAS_X]:
-            d0, d1, d2 = x - f[_F_RAW], y - f[_F_RAW + 1], z - f[_F_RAW + 2]
-            if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > max_jump:
-                st[_I_JUMPS] += 1
-                f[_F_OFF] += -d0
-                f[_F_OFF + 1] += -d1
-                f[_F_OFF + 2] += -d2
-        f[_F_RAW], f[_F_RAW + 1], f[_F_RAW + 2] = x, y, z
-        b0, b1, b2 = x + f[_F_OFF], y + f[_F_OFF + 1], z + f[_F_OFF + 2]
-        if not st[_I_HAS_X]:
+        if not st[_I_HAS_X]:  # the first position: the curve starts here
+            st[_I_SAMPLES] += 1
+            st[_I_ACCEPTED] += 1
+            tbuf[0] = tv
+            st[_I_HAS_T] = 1
             st[_I_HAS_X] = 1
-            f[_F_X], f[_F_X + 1], f[_F_X + 2] = b0, b1, b2
-            f[_F_P], f[_F_P + 1], f[_F_P + 2] = b0, b1, b2
+            f[_F_RAW], f[_F_RAW + 1], f[_F_RAW + 2] = x, y, z
+            f[_F_X], f[_F_X + 1], f[_F_X + 2] = x, y, z
+            f[_F_P], f[_F_P + 1], f[_F_P + 2] = x, y, z
+            i += 1
             continue
+        e0, e1, e2 = x - f[_F_RAW], y - f[_F_RAW + 1], z - f[_F_RAW + 2]  # the raw displacement
+        chord = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if not chord <= max_jump:  # a jump: new reference, no path
+            st[_I_SAMPLES] += 1
+            st[_I_ACCEPTED] += 1
+            st[_I_JUMPS] += 1
+            tbuf[0] = tv
+            f[_F_RAW], f[_F_RAW + 1], f[_F_RAW + 2] = x, y, z
+            i += 1
+            continue
+        # the bridged curve moves by the raw displacement: segment x0 + frac * e, frac in [0, 1]
         x0, x1, x2 = f[_F_X], f[_F_X + 1], f[_F_X + 2]
-        e0, e1, e2 = b0 - x0, b1 - x1, b2 - x2
         s0 = f[_F_S]
-        s1 = s0 + math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        s1 = s0 + chord  # chord <= max_jump exactly (the output bound)
+        if lim <= s1:  # it could complete more steps than there are slots left: stop before it
+            st[_I_STOPS] += 1
+            break
         j = st[_I_NEXT_J]
+        st[_I_SAMPLES] += 1
+        st[_I_ACCEPTED] += 1
+        tbuf[0] = tv
+        f[_F_RAW], f[_F_RAW + 1], f[_F_RAW + 2] = x, y, z
+        i += 1
         while j * step <= s1:
             frac = (j * step - s0) / (s1 - s0)
             j += 1
@@ -200,6 +269,8 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
                 f[_F_FB + 1] = v2 * n0 - v0 * n2
                 f[_F_FB + 2] = v0 * n1 - v1 * n0
                 if want_frames:
+                    if n_fr >= fcap:
+                        return _ERR_BOUND
                     for k in range(9):
                         frames[n_fr, k] = f[_F_FT + k]
                     n_fr += 1
@@ -242,6 +313,8 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
                 cb = v0 * (p1 * q2 - p2 * q1) + v1 * (p2 * q0 - p0 * q2) + v2 * (p0 * q1 - p1 * q0)
                 f[_F_N], f[_F_N + 1], f[_F_N + 2] = n0, n1, n2
                 if want_frames:
+                    if n_fr >= fcap:
+                        return _ERR_BOUND
                     frames[n_fr, 0], frames[n_fr, 1], frames[n_fr, 2] = v0, v1, v2
                     frames[n_fr, 3], frames[n_fr, 4], frames[n_fr, 5] = n0, n1, n2
                     frames[n_fr, 6] = v1 * n2 - v2 * n1
@@ -257,12 +330,19 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
                 if score > best:
                     best = score
                     arg = k
+            if n_out >= cap:
+                return _ERR_BOUND
             out[0, n_out] = arg + 1
             out[1, n_out] = first + i - 1
             n_out += 1
             tbuf[n_out] = tv
-        st[_I_NEXT_J] = j
-        f[_F_X], f[_F_X + 1], f[_F_X + 2] = b0, b1, b2
+        if j != st[_I_NEXT_J]:
+            st[_I_NEXT_J] = j
+            left = cap - n_out
+            if want_frames and fcap - n_fr < left:
+                left = fcap - n_fr
+            lim = (j + left) * step
+        f[_F_X], f[_F_X + 1], f[_F_X + 2] = x0 + e0, x1 + e1, x2 + e2
         f[_F_S] = s1
     st[_I_N_IN] += i
     st[_I_USED] = i
@@ -297,10 +377,18 @@ class _Encoder:
     name = ""
     _adaptive = False
 
-    def __init__(self, base: int = 19, step: float = DEFAULT_STEP, max_jump: float = DEFAULT_MAX_JUMP):
+    def __init__(
+        self,
+        base: int = 19,
+        step: float = DEFAULT_STEP,
+        max_jump: float = DEFAULT_MAX_JUMP,
+        *,
+        max_coordinate: float = DEFAULT_MAX_COORDINATE,
+    ):
         self.base = base
         self.step = step
         self.max_jump = max_jump
+        self.max_coordinate = max_coordinate
         p = p_from_size(int(base))
         if not (step > 0 and math.isfinite(step)):
             raise EncodingError(f"step must be a positive number of metres, not {step!r}")
@@ -308,10 +396,20 @@ class _Encoder:
             raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
         if max_jump / step > 1e6:
             raise EncodingError(f"max_jump / step = {max_jump / step:.3g}: more than 10^6 unit steps in one sample")
+        if not (max_coordinate > 0 and math.isfinite(max_coordinate)):
+            raise EncodingError(f"max_coordinate must be a positive number of metres, not {max_coordinate!r}")
+        if math.ulp(max_coordinate) > step / 100:
+            raise EncodingError(
+                f"max_coordinate = {max_coordinate:.3g} m: float spacing there ({math.ulp(max_coordinate):.2g} m)"
+                f" is more than a hundredth of the {step:.3g} m step"
+            )
         self._p = p
         dirs = dcc_base(p)[1:]
-        self._params = np.concatenate([[step, max_jump, math.cos(_alpha(p))], dirs.ravel()])
-        # most symbols one sample can complete: its chord is at most max_jump (longer ones are bridged)
+        self._params = np.concatenate(
+            [[float(step), float(max_jump), math.cos(_alpha(p)), float(max_coordinate)], dirs.ravel()]
+        )
+        # most symbols one sample can complete (module docstring, "Output bound"): its chord is at
+        # most max_jump (longer ones are bridged), so floor(max_jump / step) + 1, + 1 for rounding
         self._room = int(max_jump // step) + 2
         self._n_dirs = dirs.shape[0]
         self._frames: list[np.ndarray] | None = None
@@ -325,14 +423,14 @@ class _Encoder:
         self._st = np.zeros(_I_SIZE, np.int64)
         self._st[_I_NEXT_J] = 1  # next resample target is next_j * step
         self._st[_I_ADAPTIVE] = self._adaptive
-        self._st[_I_ROOM] = self._room
         self._st[_I_N_DIRS] = self._n_dirs
         self._tbuf = np.zeros(65, np.int64)  # [last accepted time, times of the symbols out]
         self._out = np.zeros((2, 64), np.int64)  # symbols, sample indices
 
     @property
     def stats(self) -> dict[str, int]:
-        """Counters of this run: samples given, accepted, dropped (non-finite, backwards), jumps bridged."""
+        """Counters of this run: samples given, accepted, dropped (``nonfinite``, ``backwards``,
+        ``out_of_range``: beyond ``max_coordinate``) and ``jumps`` bridged (accepted, no path)."""
         return dict(zip(_STAT_NAMES, self._st[: len(_STAT_NAMES)].tolist(), strict=True))
 
     # -- public API -------------------------------------------------------------------------
@@ -393,7 +491,10 @@ class _Encoder:
             frames = _NO_FRAMES if self._frames is None else np.empty((out.shape[1] + 1, 9))
             n_out = _encode_kernel(ts, xyz, self._f, st, tbuf, out, frames)
             if n_out < 0:
-                raise EncodingError(f"push expects t (n,) and xyz (n, 3); got {ts.shape} and {xyz.shape}")
+                if n_out == _ERR_SHAPES:
+                    raise EncodingError(f"push expects t (n,) and xyz (n, 3); got {ts.shape} and {xyz.shape}")
+                self._reset()  # cannot happen; the state may be part-updated, so the run is ended
+                raise EncodingError(f"encoder kernel refused its buffers (code {n_out}); the run was reset")
             if self._frames is not None and st[_I_FRAMES]:
                 self._frames.append(frames[: st[_I_FRAMES]].copy())
             used = st[_I_USED]
@@ -404,8 +505,17 @@ class _Encoder:
             parts.append(Grammar(out[0, :n_out].copy(), out[1, :n_out].copy(), tbuf[1 : n_out + 1].copy()))
             if used == n:
                 return Grammar.concat(parts)
+            # The kernel stopped before sample `used`: it did not fit in the output left. Grow and
+            # resume. By the output bound a sample needs at most room slots and the buffer always
+            # has more, so a sample that does not fit an empty buffer of 4 * room means the bound
+            # is broken: refuse it (it is unprocessed, the state is intact) rather than grow forever.
+            if used == 0 and n_out == 0 and out.shape[1] > 4 * self._room + 64:
+                raise EncodingError(
+                    f"sample {int(st[_I_N_IN])} would complete more than {out.shape[1]} unit steps"
+                    f" (the bound is {self._room}); it was not encoded"
+                )
             ts, xyz, n = ts[used:], xyz[used:], n - used
-            self._out = out = np.empty((2, 2 * out.shape[1]), np.int64)
+            self._out = out = np.empty((2, max(2 * out.shape[1], self._room + 1)), np.int64)
             self._tbuf = tbuf = np.concatenate([tbuf[:1], np.empty(out.shape[1], ts.dtype)])
 
     def flush(self) -> Grammar:
@@ -419,7 +529,10 @@ class _Encoder:
         return Grammar.empty()
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(base={self.base}, step={self.step}, max_jump={self.max_jump})"
+        return (
+            f"{type(self).__name__}(base={self.base}, step={self.step}, max_jump={self.max_jump},"
+            f" max_coordinate={self.max_coordinate})"
+        )
 
 
 class FfEncoder(_Encoder):
@@ -458,13 +571,18 @@ _ENCODERS = {"ff": FfEncoder, "aff": AffEncoder}
 
 
 def make_encoder(
-    encoder: str = "aff", base: int = 19, step: float = DEFAULT_STEP, max_jump: float = DEFAULT_MAX_JUMP
+    encoder: str = "aff",
+    base: int = 19,
+    step: float = DEFAULT_STEP,
+    max_jump: float = DEFAULT_MAX_JUMP,
+    *,
+    max_coordinate: float = DEFAULT_MAX_COORDINATE,
 ) -> FfEncoder | AffEncoder:
     """A fresh streaming encoder by name (``"ff"`` or ``"aff"``, any case)."""
     cls = _ENCODERS.get(str(encoder).lower())
     if cls is None:
         raise EncodingError(f"encoder must be 'ff' or 'aff', not {encoder!r}")
-    return cls(base=base, step=step, max_jump=max_jump)
+    return cls(base=base, step=step, max_jump=max_jump, max_coordinate=max_coordinate)
 
 
 def encode(
@@ -475,17 +593,19 @@ def encode(
     *,
     t=None,
     max_jump: float = DEFAULT_MAX_JUMP,
+    max_coordinate: float = DEFAULT_MAX_COORDINATE,
 ) -> Grammar:
     """Encode a whole position curve (metres, shape (n, 3)) into its action grammar.
 
     This is, by definition, one streaming ``push`` of every sample followed by ``flush``; any
     chunking of the same samples gives the same symbols. ``t`` (shape (n,)) enables the
     duplicate/backwards-time filter and fills ``Grammar.time``; without it times are sample indices.
+    Samples with a coordinate beyond ``max_coordinate`` metres are dropped (``out_of_range``).
     """
     xyz = np.asarray(xyz, dtype=float)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise EncodingError(f"xyz must have shape (n, 3), not {xyz.shape}")
-    enc = make_encoder(encoder, base, step, max_jump)
+    enc = make_encoder(encoder, base, step, max_jump, max_coordinate=max_coordinate)
     times = np.arange(xyz.shape[0], dtype=np.int64) if t is None else np.asarray(t)
     return Grammar.concat([enc.push(times, xyz), enc.flush()])
 
@@ -497,14 +617,20 @@ def load_kernels() -> None:
         FfEncoder().push(t, np.zeros((2, 3)))
 
 
-def frenet_frames(xyz, step: float = DEFAULT_STEP, *, max_jump: float = DEFAULT_MAX_JUMP):
+def frenet_frames(
+    xyz,
+    step: float = DEFAULT_STEP,
+    *,
+    max_jump: float = DEFAULT_MAX_JUMP,
+    max_coordinate: float = DEFAULT_MAX_COORDINATE,
+):
     """Discrete Frenet frames of a curve (metres) resampled every ``step`` metres of arc length.
 
     Returns ``(t, n, b)``, each of shape (m, 3): one orthonormal frame per unit step, computed by
     the same kernel the FF encoder uses (so these are the frames its symbols refer to).
     """
     xyz = np.asarray(xyz, dtype=float)
-    enc = FfEncoder(base=19, step=step, max_jump=max_jump)
+    enc = FfEncoder(base=19, step=step, max_jump=max_jump, max_coordinate=max_coordinate)
     enc._frames = []
     enc.push(np.arange(xyz.shape[0], dtype=np.int64), xyz)
     frames = np.concatenate(enc._frames) if enc._frames else np.empty((0, 9))
