@@ -5,7 +5,11 @@
   type in the archive is refused.
 * ``meta.json`` records the task, encoder, base, step, features, classes, parameters, library
   versions, a hash of the training data and the SHA-256 of the skops archive, which is checked
-  on load (a modified archive is refused).
+  on load (a modified archive is refused). Its fields' types are checked before use.
+* Bounded: a model file above ``MAX_MODEL_FILE`` is refused before it is read, and every zip
+  member (of the model file, and inside the skops archive, which is a zip too) whose declared size
+  is above its cap is refused before it is decompressed; members are read in blocks with the cap
+  enforced on the bytes actually produced.
 """
 
 from __future__ import annotations
@@ -13,8 +17,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
+import struct
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +31,7 @@ import skops
 import skops.io as sio
 
 import pagstream
+from pagstream.dcc import BASE_SIZES
 from pagstream.errors import ModelError
 from pagstream.recordings import MODELS
 from pagstream.training import TaskModel
@@ -40,6 +48,23 @@ TRUSTED = [
     "pagstream.classifiers.OutcomeScorer",
 ]
 DEFAULT_MODELS = MODELS
+MAX_MODEL_FILE = 16 * 2**20
+"""Largest model file read (bytes). The bundled models are 6-15 KB; their skops archives deflate ~10x,
+so a file this big would already hold more than ``MAX_ESTIMATORS``."""
+MAX_META_JSON = 2**20
+"""Largest ``meta.json`` (bytes); ours are under 1 KB."""
+MAX_ESTIMATORS = 128 * 2**20
+"""Largest uncompressed skops archive, and largest total of the members inside it, counting a member
+once per reference to it in its ``schema.json`` (bytes). The bundled archives are 50-120 KB: this is
+~1000x headroom, while a 2 MB file holding a 2 GiB member (or a skops archive whose member declares
+2 GiB) is refused before anything is decompressed."""
+MAX_SKOPS_MEMBERS = 10_000
+"""Most members a skops archive may have (the bundled ones have 17-98)."""
+MAX_ZIP_DIRECTORY = 2 * 2**20
+"""Largest zip central directory parsed (bytes; ~100 per member, so room for ``MAX_SKOPS_MEMBERS``):
+``zipfile`` parses the whole directory on opening, ~5 us per entry, so this bounds that time too."""
+_ZIP_METHODS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated"}
+_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, RuntimeError, NotImplementedError, OSError, ValueError)
 _FEATURES = {
     "behavior": "segment grammar, edit-distance 1-NN, extras: duration_s, path_m, start_m (weight by CV)",
     "outcome": "whole-run grammar, symbol frequencies in 8 equal parts of the path, linear SVM",
@@ -83,33 +108,191 @@ def save_model(model: TaskModel, path: str | os.PathLike) -> dict[str, Any]:
     return meta
 
 
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.1f}".removesuffix(".0")
+
+
+def _size(n: int, cap: int) -> str:
+    """``n`` bytes in MiB, or in bytes when it would round to the cap it exceeds."""
+    return f"{n} bytes" if _mib(n) == _mib(cap) else f"{_mib(n)} MiB"
+
+
+def _open_zip(data: bytes, where: str) -> zipfile.ZipFile:
+    """``zipfile.ZipFile`` over ``data``, after checking the size of its central directory (read from the
+    end record the way zipfile finds it, zip64 included) so that opening it is quick."""
+    i = len(data) - 22
+    if i < 0 or data[i : i + 4] != b"PK\x05\x06":
+        i = data.rfind(b"PK\x05\x06", max(0, len(data) - 22 - 65535))
+    if i >= 0 and len(data) - i >= 22:
+        (size,) = struct.unpack_from("<I", data, i + 12)
+        j = i - 20  # a zip64 end-of-directory locator, and the zip64 record before it, replace the sizes
+        if j >= 56 and data[j : j + 4] == b"PK\x06\x07" and data[j - 56 : j - 52] == b"PK\x06\x06":
+            (size,) = struct.unpack_from("<Q", data, j - 56 + 40)
+        if size > MAX_ZIP_DIRECTORY:
+            raise ModelError(
+                f"{where}: zip directory of {_mib(size)} MiB, above the {_mib(MAX_ZIP_DIRECTORY)} MiB limit"
+            )
+    return zipfile.ZipFile(io.BytesIO(data))
+
+
+def _check_member(info: zipfile.ZipInfo, cap: int, where: str) -> None:
+    """ModelError unless ``info`` is a stored or deflated member declaring at most ``cap`` bytes."""
+    if info.compress_type not in _ZIP_METHODS:
+        raise ModelError(f"{where} uses zip compression method {info.compress_type}; only stored or deflated is read")
+    if info.flag_bits & 0x1:
+        raise ModelError(f"{where} is encrypted")
+    if info.file_size > cap:
+        raise ModelError(f"{where} declares {_size(info.file_size, cap)} uncompressed, above the {_mib(cap)} MiB limit")
+
+
+def _read_member(z: zipfile.ZipFile, member: str, cap: int, where: str, keep: bool = True) -> bytes:
+    """A zip member, decompressed in 1 MiB blocks with ``cap`` enforced on the bytes produced."""
+    info = z.getinfo(member)
+    _check_member(info, cap, where)
+    parts, total = [], 0
+    with z.open(info) as f:
+        while block := f.read(2**20):  # zipfile stops at the declared size; the cap is a second bound
+            total += len(block)
+            if total > cap:
+                raise ModelError(f"{where} decompresses to more than the {_mib(cap)} MiB limit")
+            if keep:
+                parts.append(block)
+    return b"".join(parts)
+
+
+def _check_skops_archive(blob: bytes, name: str) -> None:
+    """ModelError before skops decompresses anything if the skops archive (a zip) could expand past
+    ``MAX_ESTIMATORS``: by its members' declared sizes, by their actual sizes, or by ``schema.json``
+    referring to the same member many times (skops reads a member once per reference)."""
+    where = f"{name}: estimators.skops"
+    with _open_zip(blob, where) as z:
+        infos = z.infolist()
+        if len(infos) > MAX_SKOPS_MEMBERS:
+            raise ModelError(f"{where} has {len(infos)} members, above the limit of {MAX_SKOPS_MEMBERS}")
+        total = 0
+        for info in infos:
+            _check_member(info, MAX_ESTIMATORS, f"{where}: {info.filename}")
+            total += info.file_size
+        if total > MAX_ESTIMATORS:
+            raise ModelError(
+                f"{where}: members declare {_mib(total)} MiB in all, above the {_mib(MAX_ESTIMATORS)} MiB limit"
+            )
+        for info in infos:  # a header that lies about a size is caught here, within the caps
+            _read_member(z, info.filename, info.file_size, f"{where}: {info.filename}", keep=False)
+        sizes = {i.filename: i.file_size for i in infos}
+        if "schema.json" not in sizes:
+            raise ModelError(f"{where} has no schema.json")
+        schema = json.loads(_read_member(z, "schema.json", MAX_ESTIMATORS, f"{where}: schema.json"))
+    referenced, stack = 0, [schema]
+    while stack:  # every node is visited once: the JSON is a tree
+        node = stack.pop()
+        if isinstance(node, dict):
+            ref = node.get("file")
+            if isinstance(ref, str) and ref in sizes:
+                referenced += sizes[ref]
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    if referenced > MAX_ESTIMATORS:
+        raise ModelError(
+            f"{where}: schema.json refers to {_mib(referenced)} MiB of members, "
+            f"above the {_mib(MAX_ESTIMATORS)} MiB limit"
+        )
+
+
+def _show(v: Any) -> str:
+    try:
+        text = json.dumps(v)
+    except (ValueError, RecursionError):
+        text = f"a {type(v).__name__}"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+_META_FIELDS: dict[str, tuple[bool, Any, str]] = {  # field: (required, check, what it must be)
+    "task": (True, lambda v: isinstance(v, str) and v in _FEATURES, f"one of {', '.join(_FEATURES)}"),
+    "encoder": (True, lambda v: isinstance(v, str) and v.lower() in ("aff", "ff"), "'AFF' or 'FF'"),
+    "base": (True, lambda v: _is_int(v) and v in BASE_SIZES.values(), "7, 19 or 91"),
+    "step_m": (True, lambda v: _is_number(v) and v > 0, "a positive number of metres"),
+    "classes": (True, lambda v: isinstance(v, list) and v and all(isinstance(c, str) for c in v), "a list of names"),
+    "extras": (True, lambda v: isinstance(v, bool), "true or false"),
+    "params": (False, lambda v: isinstance(v, dict), "an object"),
+    "n_samples": (False, lambda v: _is_int(v) and v >= 0, "a count"),
+    "training_data_sha256": (False, lambda v: isinstance(v, str), "a hex string"),
+    "outcome_threshold": (False, lambda v: v is None or _is_number(v), "a number or null"),
+    "estimators_sha256": (True, lambda v: isinstance(v, str), "a hex string"),
+}
+
+
+def _check_meta(meta: Any, name: str) -> dict[str, Any]:
+    """``meta`` if it is an object whose fields have the types ``load_model`` uses; else ModelError."""
+    if not isinstance(meta, dict):
+        raise ModelError(f"{name}: meta.json holds a JSON {type(meta).__name__}, not an object")
+    if meta.get("format") != FORMAT:
+        fmt = meta.get("format")
+        raise ModelError(f"{name}: model format {fmt!r:.60}, this pagstream reads {FORMAT!r}; retrain")
+    versions = meta.get("versions")
+    if not isinstance(versions, dict) or not isinstance(versions.get("scikit-learn"), str):
+        raise ModelError(f"{name}: meta.json field 'versions' must be an object with a 'scikit-learn' version string")
+    for field, (required, ok, what) in _META_FIELDS.items():
+        if field not in meta:
+            if required:
+                raise ModelError(f"{name}: meta.json has no field {field!r} ({what})")
+        elif not ok(meta[field]):
+            raise ModelError(f"{name}: meta.json field {field!r} is {_show(meta[field])}, expected {what}")
+    return meta
+
+
 def load_model(path: str | os.PathLike) -> TaskModel:
     """Read a model file; ModelError (naming the file) if it is not one, was modified, or is incompatible."""
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
-            raw = f.read()
+            size = os.fstat(f.fileno()).st_size
+            if size > MAX_MODEL_FILE:
+                raise ModelError(
+                    f"{name}: {_size(size, MAX_MODEL_FILE)}, "
+                    f"above the {_mib(MAX_MODEL_FILE)} MiB limit for a model file"
+                )
+            raw = f.read(MAX_MODEL_FILE + 1)
     except OSError as err:
         raise ModelError(f"{name}: cannot read model file ({err.strerror or err})") from err
+    if len(raw) > MAX_MODEL_FILE:
+        raise ModelError(f"{name}: above the {_mib(MAX_MODEL_FILE)} MiB limit for a model file")
     if raw[:2] in (b"\x80\x03", b"\x80\x04", b"\x80\x05") or raw[:1] == b"\x80":
         raise ModelError(
             f"{name}: this is a pickle; pagstream never unpickles (it could run code). Retrain with pagstream train"
         )
     try:
-        with zipfile.ZipFile(io.BytesIO(raw)) as z:
-            meta = json.loads(z.read("meta.json"))
-            blob = z.read("estimators.skops")
-    except (zipfile.BadZipFile, KeyError, ValueError) as err:
-        raise ModelError(f"{name}: not a pagstream model file ({err})") from err
-    if meta.get("format") != FORMAT:
-        raise ModelError(f"{name}: model format {meta.get('format')!r}, this pagstream reads {FORMAT!r}; retrain")
-    trained = meta.get("versions", {}).get("scikit-learn", "?")
+        with _open_zip(raw, name) as z:
+            meta_bytes = _read_member(z, "meta.json", MAX_META_JSON, f"{name}: meta.json")
+            blob = _read_member(z, "estimators.skops", MAX_ESTIMATORS, f"{name}: estimators.skops")
+    except (KeyError, *_ZIP_ERRORS) as err:
+        raise ModelError(f"{name}: not a pagstream model file ({type(err).__name__}: {err})") from err
+    try:
+        meta = json.loads(meta_bytes)
+    except (ValueError, RecursionError) as err:  # ValueError covers bad UTF-8
+        raise ModelError(f"{name}: meta.json is not valid JSON ({type(err).__name__}: {str(err)[:80]})") from err
+    meta = _check_meta(meta, name)
+    trained = meta["versions"]["scikit-learn"]
     if _minor(trained) != _minor(sklearn.__version__):
         raise ModelError(
-            f"{name}: trained with scikit-learn {trained}, this is {sklearn.__version__}; retrain with pagstream train"
+            f"{name}: trained with scikit-learn {trained:.40}, this is {sklearn.__version__}; "
+            "retrain with pagstream train"
         )
-    if hashlib.sha256(blob).hexdigest() != meta.get("estimators_sha256"):
+    if hashlib.sha256(blob).hexdigest() != meta["estimators_sha256"]:
         raise ModelError(f"{name}: the estimators do not match the hash in meta.json (file modified); refusing to load")
+    try:
+        _check_skops_archive(blob, name)
+    except (KeyError, RecursionError, *_ZIP_ERRORS) as err:
+        raise ModelError(f"{name}: unreadable estimators ({type(err).__name__}: {str(err)[:120]})") from err
     try:
         untrusted = set(sio.get_untrusted_types(data=blob)) - set(TRUSTED)
     except Exception as err:
@@ -120,6 +303,8 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         payload = sio.loads(blob, trusted=TRUSTED)
     except Exception as err:
         raise ModelError(f"{name}: unreadable estimators ({type(err).__name__}: {err})") from err
+    if not isinstance(payload, dict) or "estimator" not in payload:
+        raise ModelError(f"{name}: the estimators are a {type(payload).__name__}, not pagstream's estimator record")
     return TaskModel(
         task=meta["task"],
         encoder=meta["encoder"],

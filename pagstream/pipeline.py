@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from .encoders import DEFAULT_MAX_JUMP, DEFAULT_STEP, Grammar, make_encoder
+from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_JUMP, DEFAULT_STEP, Grammar, make_encoder
 from .records import Annotation, Outcome, Pose, PoseBatch, Symbol, Transition, Wrench
 from .run import Run
 
@@ -37,8 +37,8 @@ if TYPE_CHECKING:  # the classifier brings scikit-learn; a pipeline without one 
 __all__ = ["Fault", "Event", "RobotPipeline", "RunResult", "collect", "analyze_run", "FAULT_KINDS", "MAX_COORDINATE"]
 
 FAULT_KINDS = ("nonfinite", "out_of_range", "duplicate", "backwards", "future", "jump")
-MAX_COORDINATE = 1e5
-"""Workspace bound, metres: a coordinate beyond it is refused (``out_of_range``), not encoded."""
+MAX_COORDINATE = DEFAULT_MAX_COORDINATE
+"""Workspace bound, metres (the encoder's): a coordinate beyond it is refused (``out_of_range``)."""
 
 
 class Fault(NamedTuple):

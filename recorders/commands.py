@@ -223,8 +223,8 @@ def _record_parser(sub, name: str, summary: str) -> None:
 def recover(a: argparse.Namespace) -> int:
     from .record import recover as salvage
 
-    n, err = salvage(a.broken, a.output)
-    print(f"wrote {a.output}: {n} messages salvaged from {a.broken}" + (f" (reading stopped at: {err})" if err else ""))
+    n, s = salvage(a.broken, a.output)  # InputError (exit 2) when nothing could be salvaged
+    print(f"wrote {a.output}: {n} messages salvaged from {a.broken}; {s.summary()}")
     return 0
 
 
@@ -232,7 +232,9 @@ def _recover_parser(sub, name: str, summary: str) -> None:
     p = sub.add_parser(
         name,
         help=summary,
-        description="Read every complete chunk of a truncated MCAP file and write them to a new, finished file.",
+        description="Read every intact chunk of a truncated or damaged MCAP file (chunks that fail to "
+        "decompress or whose CRC does not match are skipped and reported) and write them to a new, finished "
+        "file. Exit code 2 when nothing could be salvaged.",
         epilog="Example: pagstream recover broken.mcap -o fixed.mcap",
     )
     p.add_argument("broken", metavar="BROKEN.mcap")

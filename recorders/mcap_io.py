@@ -6,15 +6,38 @@ One topic per robot and stream (``/pag/<robot>/<stream>``), the design's schema 
 
 from __future__ import annotations
 
+import heapq
+import io
 import json
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
+import lz4.frame
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.opcode import Opcode
+from mcap.reader import FOOTER_SIZE, McapReader
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import MAGIC_SIZE as _MAGIC_SIZE
+from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -33,6 +56,10 @@ __all__ = [
     "write_run",
     "salvage_messages",
     "RUN_METADATA",
+    "SafeMcapReader",
+    "salvage_messages",
+    "Salvage",
+    "MAX_CHUNK_UNCOMPRESSED",
 ]
 
 RUN_METADATA = "pag.run"
@@ -179,18 +206,486 @@ class McapMessage(NamedTuple):
     data: bytes
 
 
+# ---------------------------------------------------------------------------------------------
+# Reading MCAP files that may be damaged or hostile.
+#
+# The mcap library decompresses a chunk in ``mcap.stream_reader.get_chunk_data_stream`` (called by
+# ``breakup_chunk`` from SeekingReader.iter_messages and from StreamReader.records, which also serves
+# NonSeekingReader, SeekingReader.get_summary and the no-summary fallbacks): zstd through
+# ``zstandard.decompress`` (which allocates the frame's own content size, whatever the chunk
+# declares) and lz4 through ``lz4.frame.decompress`` (no limit at all). So every pagstream reader
+# goes through ``SafeMcapReader`` below instead: a subclass of the library's ``McapReader`` (so
+# ``iter_decoded_messages`` works unchanged) that walks the records itself, parses them with the
+# library's record classes, checks a chunk's declared size before touching its data, and
+# decompresses with the output bounded by that declared size.
+
+MAX_CHUNK_UNCOMPRESSED = 64 * 2**20
+"""Largest uncompressed size (bytes) a chunk may declare; a larger one is refused before it is
+decompressed. Our writer closes chunks at 256 KiB (``write_run``) to 4 MiB (``record``,
+``analyze --record``); rosbag2 and the mcap library default to about 1 MiB. 64 MiB is 16x our
+largest chunk and leaves room for big single messages (images), while a 16 KB file can no longer
+declare 512 MB of zeros."""
+MAX_UNCOMPRESSED_FLOOR = 256 * 2**20
+MAX_UNCOMPRESSED_RATIO = 100
+"""The chunks read from one file may declare at most ``MAX_UNCOMPRESSED_FLOOR`` +
+``MAX_UNCOMPRESSED_RATIO`` x the file size in total. Our recordings hold ~4x their file size, ZSTD
+JSON ~10x; zeros compress ~30,000x, so a small file of many chunks just under the per-chunk cap is
+refused too, instead of keeping a command busy for minutes."""
+MAX_RECORD = MAX_CHUNK_UNCOMPRESSED + 2**20
+"""Largest record read into memory (a chunk's compressed data, a message or summary record); bigger
+attachments and unknown records are stepped over without being read."""
+
+_MAGIC = b"\x89MCAP0\r\n"
+_FRAME = struct.Struct("<BQ")  # opcode, record length
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, uncompressed crc, compression length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_PARSERS = {
+    Opcode.HEADER: Header.read,
+    Opcode.FOOTER: Footer.read,
+    Opcode.SCHEMA: Schema.read,
+    Opcode.CHANNEL: Channel.read,
+    Opcode.ATTACHMENT: Attachment.read,
+    Opcode.METADATA: Metadata.read,
+    Opcode.CHUNK_INDEX: ChunkIndex.read,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read,
+    Opcode.METADATA_INDEX: MetadataIndex.read,
+    Opcode.STATISTICS: Statistics.read,
+}
+_SUMMARY_RECORDS = {
+    Opcode.SCHEMA,
+    Opcode.CHANNEL,
+    Opcode.CHUNK_INDEX,
+    Opcode.ATTACHMENT_INDEX,
+    Opcode.METADATA_INDEX,
+    Opcode.STATISTICS,
+}
+
+
+class McapLimitError(McapError):
+    """A chunk declares more uncompressed data than pagstream reads (``MAX_CHUNK_UNCOMPRESSED``, or the
+    file's total budget): refused before decompressing. The message is complete but for the file name."""
+
+
+class DamagedChunk(McapError):
+    """One chunk cannot be decompressed or parsed, or its CRC does not match; the others may be fine."""
+
+
+class McapFileError(McapError):
+    """The file's structure is unusable (no magic, no footer, a record running past the end ...)."""
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.1f}".removesuffix(".0")
+
+
+def _chunk_limit_message(pos: int, size: int) -> str:
+    declared = _mib(size) + " MiB"
+    if declared == _mib(MAX_CHUNK_UNCOMPRESSED) + " MiB":  # just above: rounding would hide it
+        declared = f"{size} bytes"
+    return f"chunk at byte {pos} declares {declared} uncompressed, above the {_mib(MAX_CHUNK_UNCOMPRESSED)} MiB limit"
+
+
+class _ChunkHead(NamedTuple):
+    pos: int  # byte offset of the chunk record (its opcode)
+    message_start_time: int
+    uncompressed_size: int
+    uncompressed_crc: int
+    compression: str
+    data_offset: int
+    data_length: int
+
+
+def _parse_message(body: bytes, where: str) -> Message:
+    if len(body) < _MESSAGE_HEAD.size:
+        raise McapFileError(f"{where}: message record of {len(body)} bytes, shorter than its header")
+    channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body)
+    return Message(
+        channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time, data=body[22:]
+    )
+
+
+def _parse_record(opcode: int, body: bytes, where: str) -> McapRecord:
+    """One record (not a chunk) from its body, with the library's parsers."""
+    if opcode == Opcode.MESSAGE:
+        return _parse_message(body, where)
+    try:
+        return _PARSERS[opcode](ReadDataStream(io.BytesIO(body)))
+    except (McapError, struct.error, ValueError) as err:  # ValueError covers UnicodeDecodeError
+        raise McapFileError(f"{where}: unreadable {Opcode(opcode).name} record ({type(err).__name__}: {err})") from err
+
+
+def _unzstd(data: bytes, limit: int) -> bytes:
+    """At most ``limit + 1`` bytes of a zstd stream (so an over-long output is seen, never produced)."""
+    parts, total = [], 0
+    with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
+        while total <= limit:
+            block = r.read(min(limit + 1 - total, 1 << 20))
+            if not block:
+                break
+            parts.append(block)
+            total += len(block)
+    return b"".join(parts)
+
+
+def _unlz4(data: bytes, limit: int) -> bytes:
+    """At most ``limit + 1`` bytes of one or more lz4 frames."""
+    parts, total = [], 0
+    rest = data
+    while rest and total <= limit:  # each frame consumes input, so this ends
+        d = lz4.frame.LZ4FrameDecompressor()
+        parts.append(d.decompress(rest, max_length=limit + 1 - total))
+        total += len(parts[-1])
+        if not d.eof:
+            if total <= limit:
+                raise DamagedChunk("lz4 data is cut off")
+            break
+        rest = d.unused_data
+    return b"".join(parts)
+
+
+class SafeMcapReader(McapReader):
+    """A seeking MCAP reader for files that may be damaged or hostile.
+
+    Same interface as the library's readers (``iter_messages``, ``iter_decoded_messages``,
+    ``get_summary``, ``iter_metadata``, ``iter_attachments``), but: a chunk declaring more than
+    ``MAX_CHUNK_UNCOMPRESSED`` bytes (in its record or its chunk index), or more than the file's budget
+    in total, raises ``McapLimitError`` before anything is decompressed; decompression never produces
+    more than the declared size; CRCs are checked when nonzero (``DamagedChunk``); no record is read
+    into memory past ``MAX_RECORD`` or past the end of the file; every loop advances through the file.
+    Errors are ``McapError`` subclasses without the file name (callers add it).
+    """
+
+    def __init__(self, stream: IO[bytes], decoder_factories: Iterable[Any] = ()):
+        super().__init__(decoder_factories=decoder_factories)
+        self._f = stream
+        self.size = stream.seek(0, io.SEEK_END)
+        stream.seek(0)
+        if self.size < len(_MAGIC) or stream.read(len(_MAGIC)) != _MAGIC:
+            raise McapFileError("no MCAP magic at the start")
+        self._summary: Summary | None | bool = False  # False: not read yet
+        self.budget = MAX_UNCOMPRESSED_FLOOR + MAX_UNCOMPRESSED_RATIO * self.size
+        self.declared = 0  # uncompressed bytes of the chunks decompressed so far
+
+    # -- framing ------------------------------------------------------------------------------
+    def frame(self, pos: int, end: int | None = None) -> tuple[int, int]:
+        """``(opcode, length)`` of the record at ``pos``; McapFileError if it does not fit before ``end``."""
+        end = self.size if end is None else end
+        if end - pos < _FRAME.size:
+            raise McapFileError(f"record at byte {pos} is cut off (the file ends at byte {self.size})")
+        self._f.seek(pos)
+        opcode, length = _FRAME.unpack(self._f.read(_FRAME.size))
+        if length > end - pos - _FRAME.size:
+            raise McapFileError(
+                f"record at byte {pos} (opcode {opcode:#04x}) claims {length} bytes, past the end of the "
+                f"{'file' if end == self.size else 'section'} at byte {end}"
+            )
+        return opcode, length
+
+    def frames(self, start: int, end: int) -> Iterator[tuple[int, int, int]]:
+        """``(pos, opcode, length)`` of the records from ``start`` to a footer or ``end``."""
+        pos = start
+        while pos < end:
+            opcode, length = self.frame(pos, end)
+            yield pos, opcode, length
+            if opcode == Opcode.FOOTER:
+                return
+            pos += _FRAME.size + length  # at least 9 bytes further
+
+    def record(self, pos: int, opcode: int, length: int) -> McapRecord:
+        """The (non-chunk) record at ``pos``."""
+        if length > MAX_RECORD:
+            raise McapFileError(f"record at byte {pos} is {_mib(length)} MiB, above the {_mib(MAX_RECORD)} MiB limit")
+        self._f.seek(pos + _FRAME.size)
+        return _parse_record(opcode, self._f.read(length), f"byte {pos}")
+
+    def record_at(self, pos: int, opcode: int) -> McapRecord:
+        """The record an index points at, which must have ``opcode``."""
+        if not _MAGIC_SIZE <= pos < self.size:
+            raise McapFileError(f"an index points at byte {pos}, outside the file")
+        found, length = self.frame(pos)
+        if found != opcode:
+            raise McapFileError(f"an index points at byte {pos}, which holds no {Opcode(opcode).name} record")
+        return self.record(pos, opcode, length)
+
+    # -- chunks -------------------------------------------------------------------------------
+    def chunk_head(self, pos: int, length: int) -> _ChunkHead:
+        """The header of the chunk at ``pos`` (its data is not read); McapLimitError if it declares too much."""
+        if length < _CHUNK_HEAD.size + 8:
+            raise DamagedChunk(f"chunk at byte {pos}: record of {length} bytes is too short")
+        self._f.seek(pos + _FRAME.size)
+        start, _, usize, crc, clen = _CHUNK_HEAD.unpack(self._f.read(_CHUNK_HEAD.size))
+        if usize > MAX_CHUNK_UNCOMPRESSED:
+            raise McapLimitError(_chunk_limit_message(pos, usize))
+        if clen > 32 or _CHUNK_HEAD.size + clen + 8 > length:
+            raise DamagedChunk(f"chunk at byte {pos}: bad compression field ({clen} bytes)")
+        try:
+            compression = self._f.read(clen).decode("ascii")
+        except UnicodeDecodeError as err:
+            raise DamagedChunk(f"chunk at byte {pos}: bad compression name") from err
+        (dlen,) = struct.unpack("<Q", self._f.read(8))
+        data_offset = pos + _FRAME.size + _CHUNK_HEAD.size + clen + 8
+        if dlen > pos + _FRAME.size + length - data_offset:
+            raise DamagedChunk(f"chunk at byte {pos}: its data ({dlen} bytes) runs past the record")
+        return _ChunkHead(pos, start, usize, crc, compression, data_offset, dlen)
+
+    def chunk_records(self, head: _ChunkHead) -> list[McapRecord]:
+        """The schema, channel and message records of a chunk (decompressed within its declared size)."""
+        pos, usize = head.pos, head.uncompressed_size
+        if self.declared + usize > self.budget:
+            raise McapLimitError(
+                f"chunk at byte {pos} would bring the data decompressed from this {_mib(self.size)} MiB file to "
+                f"{_mib(self.declared + usize)} MiB, above the limit of {_mib(MAX_UNCOMPRESSED_FLOOR)} MiB + "
+                f"{MAX_UNCOMPRESSED_RATIO}x the file size"
+            )
+        if head.data_length > MAX_RECORD:
+            raise DamagedChunk(f"chunk at byte {pos}: {_mib(head.data_length)} MiB of compressed data")
+        self.declared += usize
+        self._f.seek(head.data_offset)
+        data = self._f.read(head.data_length)
+        try:
+            if head.compression == "":
+                out = data
+            elif head.compression == "zstd":
+                out = _unzstd(data, usize)
+            elif head.compression == "lz4":
+                out = _unlz4(data, usize)
+            else:
+                raise DamagedChunk(f"chunk at byte {pos}: unknown compression {head.compression!r}")
+        except (zstandard.ZstdError, RuntimeError, ValueError) as err:  # lz4 raises RuntimeError
+            raise DamagedChunk(f"chunk at byte {pos}: {head.compression} data is damaged ({err})") from err
+        if len(out) != usize:
+            more = "more than" if len(out) > usize else "not"
+            raise DamagedChunk(f"chunk at byte {pos}: decompresses to {more} the {usize} bytes it declares")
+        if head.uncompressed_crc and zlib.crc32(out) != head.uncompressed_crc:
+            raise DamagedChunk(f"chunk at byte {pos}: CRC mismatch (the data is damaged)")
+        records: list[McapRecord] = []
+        i, n = 0, len(out)
+        try:
+            while i < n:  # every record is at least 9 bytes
+                if n - i < _FRAME.size:
+                    raise McapFileError("the last record is cut off")
+                opcode, length = _FRAME.unpack_from(out, i)
+                i += _FRAME.size
+                if length > n - i:
+                    raise McapFileError(f"a record of {length} bytes runs past the chunk")
+                if opcode in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+                    records.append(_parse_record(opcode, out[i : i + length], f"offset {i - 9}"))
+                elif opcode == 0:
+                    raise McapFileError("invalid opcode 0")
+                i += length  # other opcodes: records this reader does not know; skipped
+        except McapFileError as err:
+            raise DamagedChunk(f"chunk at byte {pos}: {err}") from err
+        return records
+
+    def check_chunk_indexes(self, indexes: Iterable[ChunkIndex]) -> None:
+        """McapLimitError before any decompression if the indexed chunks declare too much."""
+        total = 0
+        for ci in indexes:
+            if ci.uncompressed_size > MAX_CHUNK_UNCOMPRESSED:
+                raise McapLimitError(_chunk_limit_message(ci.chunk_start_offset, ci.uncompressed_size))
+            total += ci.uncompressed_size
+        if total > self.budget:
+            raise McapLimitError(
+                f"its chunks declare {_mib(total)} MiB uncompressed in a {_mib(self.size)} MiB file, above the "
+                f"limit of {_mib(MAX_UNCOMPRESSED_FLOOR)} MiB + {MAX_UNCOMPRESSED_RATIO}x the file size"
+            )
+
+    # -- McapReader ---------------------------------------------------------------------------
+    def get_header(self) -> Header:
+        opcode, length = self.frame(_MAGIC_SIZE)
+        if opcode != Opcode.HEADER:
+            raise McapFileError("no header record after the magic")
+        return self.record(_MAGIC_SIZE, opcode, length)  # type: ignore[return-value]
+
+    def footer(self) -> tuple[int, Footer]:
+        """``(byte offset, record)`` of the footer; McapFileError if the file does not end with one."""
+        pos = self.size - _MAGIC_SIZE - FOOTER_SIZE
+        if pos < _MAGIC_SIZE:
+            raise McapFileError(f"no footer: the file is only {self.size} bytes (truncated, or not an MCAP file)")
+        self._f.seek(pos)
+        tail = self._f.read(FOOTER_SIZE + _MAGIC_SIZE)
+        opcode, length = _FRAME.unpack_from(tail)
+        if opcode != Opcode.FOOTER or length != FOOTER_SIZE - _FRAME.size or tail[-_MAGIC_SIZE:] != _MAGIC:
+            raise McapFileError(
+                "no footer at the end: the file is truncated or was not finished (pagstream recover salvages it)"
+            )
+        return pos, _parse_record(opcode, tail[_FRAME.size : FOOTER_SIZE], "footer")  # type: ignore[return-value]
+
+    def get_summary(self) -> Summary | None:
+        if self._summary is not False:
+            return self._summary  # type: ignore[return-value]
+        footer_pos, footer = self.footer()
+        summary = None
+        if footer.summary_start:
+            if not _MAGIC_SIZE <= footer.summary_start <= footer_pos:
+                raise McapFileError(f"the footer puts the summary at byte {footer.summary_start}, outside the file")
+            summary = Summary()
+            for pos, opcode, length in self.frames(footer.summary_start, footer_pos):
+                if opcode not in _SUMMARY_RECORDS:
+                    continue  # chunks are never decompressed here
+                rec = self.record(pos, opcode, length)
+                if isinstance(rec, Schema):
+                    summary.schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    summary.channels[rec.id] = rec
+                elif isinstance(rec, ChunkIndex):
+                    summary.chunk_indexes.append(rec)
+                elif isinstance(rec, AttachmentIndex):
+                    summary.attachment_indexes.append(rec)
+                elif isinstance(rec, MetadataIndex):
+                    summary.metadata_indexes.append(rec)
+                elif isinstance(rec, Statistics):
+                    summary.statistics = rec
+        self._summary = summary
+        return summary
+
+    def _data_records(self, wanted: set[int]) -> Iterator[tuple[int, McapRecord]]:
+        """Records of the data section in file order (chunks expanded when MESSAGE is wanted)."""
+        end = self.footer()[0]
+        for pos, opcode, length in self.frames(_MAGIC_SIZE, end):
+            if opcode == Opcode.DATA_END:
+                return
+            if opcode == Opcode.CHUNK and Opcode.MESSAGE in wanted:
+                for rec in self.chunk_records(self.chunk_head(pos, length)):
+                    yield pos, rec
+            elif opcode in wanted or opcode in (Opcode.SCHEMA, Opcode.CHANNEL) and Opcode.MESSAGE in wanted:
+                yield pos, self.record(pos, opcode, length)
+
+    def _indexed(self, indexes: list, opcode: int) -> Iterator[Any]:
+        for ix in indexes:
+            yield self.record_at(ix.offset, opcode)
+
+    def iter_metadata(self) -> Iterator[Metadata]:
+        summary = self.get_summary()
+        if summary is not None and summary.metadata_indexes:
+            yield from self._indexed(summary.metadata_indexes, Opcode.METADATA)
+            return
+        # no index: scan the data section (chunks are stepped over, never decompressed)
+        for _, rec in self._data_records({Opcode.METADATA}):
+            yield rec  # type: ignore[misc]
+
+    def iter_attachments(self) -> Iterator[Attachment]:
+        summary = self.get_summary()
+        if summary is not None and summary.attachment_indexes:
+            yield from self._indexed(summary.attachment_indexes, Opcode.ATTACHMENT)
+            return
+        # no index: scan the data section (chunks are stepped over, never decompressed)
+        for _, rec in self._data_records({Opcode.ATTACHMENT}):
+            yield rec  # type: ignore[misc]
+
+    def iter_messages(  # type: ignore[override]
+        self,
+        topics: Iterable[str] | str | None = None,
+        start_time: int | None = None,
+        end_time: int | None = None,
+        log_time_order: bool = True,
+        reverse: bool = False,
+        *,
+        starting_at: int | None = None,
+        starting_after: int | None = None,
+        ending_at: int | None = None,
+        ending_before: int | None = None,
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """Messages in log-time order (ties in file order), or in file order; same bounds as the library's."""
+        wanted = {topics} if isinstance(topics, str) else None if topics is None else set(topics)
+        lo = starting_at if starting_at is not None else start_time
+        lo = starting_after + 1 if starting_after is not None else lo
+        hi = ending_before if ending_before is not None else end_time
+        hi = ending_at + 1 if ending_at is not None else hi
+        items = self._messages(wanted, lo, hi, log_time_order and not reverse)
+        if reverse and log_time_order:
+            items = iter(sorted(items, key=lambda it: it[2].log_time, reverse=True))
+        yield from items
+
+    def _messages(self, topics: set[str] | None, lo: int | None, hi: int | None, ordered: bool):
+        summary = self.get_summary()
+        schemas = dict(summary.schemas) if summary else {}
+        channels = dict(summary.channels) if summary else {}
+
+        def keep(rec: McapRecord) -> tuple[Schema | None, Channel, Message] | None:
+            if isinstance(rec, Schema):
+                schemas.setdefault(rec.id, rec)
+            elif isinstance(rec, Channel):
+                channels.setdefault(rec.id, rec)
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    raise McapFileError(f"a message on channel {rec.channel_id}, which is never defined")
+                if (topics is None or ch.topic in topics) and (lo is None or rec.log_time >= lo):
+                    if hi is None or rec.log_time < hi:
+                        return schemas.get(ch.schema_id) if ch.schema_id else None, ch, rec
+            return None
+
+        if summary is None or not summary.chunk_indexes:
+            found = (t for _, rec in self._data_records({Opcode.MESSAGE}) if (t := keep(rec)) is not None)
+            # no index to merge with: sort in memory, as the library does
+            yield from sorted(found, key=lambda t: t[2].log_time) if ordered else found
+            return
+        chunks = [
+            ci
+            for ci in summary.chunk_indexes
+            if (lo is None or ci.message_end_time >= lo)
+            and (hi is None or ci.message_start_time < hi)
+            and (
+                topics is None
+                or not ci.message_index_offsets
+                or any(
+                    c not in summary.channels or summary.channels[c].topic in topics for c in ci.message_index_offsets
+                )
+            )
+        ]
+        self.check_chunk_indexes(chunks)
+
+        def load(ci: ChunkIndex) -> list[tuple[Schema | None, Channel, Message]]:
+            opcode, length = self.frame(ci.chunk_start_offset) if ci.chunk_start_offset >= _MAGIC_SIZE else (0, 0)
+            if opcode != Opcode.CHUNK:
+                raise McapFileError(f"a chunk index points at byte {ci.chunk_start_offset}, which holds no chunk")
+            return [t for rec in self.chunk_records(self.chunk_head(ci.chunk_start_offset, length)) if (t := keep(rec))]
+
+        if not ordered:
+            for ci in sorted(chunks, key=lambda c: c.chunk_start_offset):
+                yield from load(ci)
+            return
+        # k-way merge: a chunk is loaded when the next message due could be in it
+        heap: list[tuple[int, int, int, Any]] = []
+        for ci in sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
+            while heap and heap[0][0] < ci.message_start_time:
+                yield heapq.heappop(heap)[3]
+            for k, t in enumerate(load(ci)):
+                heapq.heappush(heap, (t[2].log_time, ci.chunk_start_offset, k, t))
+        while heap:
+            yield heapq.heappop(heap)[3]
+
+
+def read_error(name: str, err: BaseException) -> InputError:
+    """The one-line InputError for a file that could not be read."""
+    if isinstance(err, FileNotFoundError):
+        return InputError(f"{name}: no such file")
+    if isinstance(err, OSError):
+        return InputError(f"{name}: cannot read ({err.strerror or err})")
+    if isinstance(err, McapLimitError):
+        return InputError(f"{name}: {err}")
+    if isinstance(err, DamagedChunk):
+        return InputError(f"{name}: not a readable MCAP file: {err}; pagstream recover salvages the other chunks")
+    if isinstance(err, McapFileError):
+        return InputError(f"{name}: not a readable MCAP file: {err}")
+    return InputError(f"{name}: not a readable MCAP file ({type(err).__name__}: {err})")
+
+
+_READ_ERRORS = (OSError, McapError, struct.error, ValueError, EOFError)
+
+
 def iter_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[McapMessage]:
-    """Messages of an MCAP file in log-time order; InputError naming the file if it is unreadable."""
+    """Messages of an MCAP file in log-time order; InputError naming the file if it is unreadable
+    (damaged, truncated, or a chunk declaring more than ``MAX_CHUNK_UNCOMPRESSED``)."""
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
-            reader = make_reader(f)
+            reader = SafeMcapReader(f)
             for schema, channel, m in reader.iter_messages(topics=list(topics) if topics is not None else None):
                 yield McapMessage(channel.topic, schema.name if schema else "", m.log_time, bytes(m.data))
-    except FileNotFoundError as err:
-        raise InputError(f"{name}: no such file") from err
-    except (McapError, struct.error, ValueError, UnicodeDecodeError) as err:
-        raise InputError(f"{name}: not a readable MCAP file ({type(err).__name__}: {err})") from err
+    except _READ_ERRORS as err:
+        raise read_error(name, err) from err
 
 
 def read_metadata(path: str | os.PathLike) -> list[tuple[str, dict[str, str]]]:
@@ -198,11 +693,9 @@ def read_metadata(path: str | os.PathLike) -> list[tuple[str, dict[str, str]]]:
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
-            return [(m.name, dict(m.metadata)) for m in make_reader(f).iter_metadata()]
-    except FileNotFoundError as err:
-        raise InputError(f"{name}: no such file") from err
-    except (McapError, struct.error, ValueError, UnicodeDecodeError) as err:
-        raise InputError(f"{name}: not a readable MCAP file ({type(err).__name__}: {err})") from err
+            return [(m.name, dict(m.metadata)) for m in SafeMcapReader(f).iter_metadata()]
+    except _READ_ERRORS as err:
+        raise read_error(name, err) from err
 
 
 def read_pagstream_runs(path: str | os.PathLike) -> list[Run]:
@@ -234,13 +727,127 @@ def read_pagstream_runs(path: str | os.PathLike) -> list[Run]:
     return runs
 
 
-def salvage_messages(path: str | os.PathLike) -> tuple[list[tuple[Any, Any, Any]], str | None]:
-    """Every message of a possibly truncated file, in file order, and the error that stopped reading."""
-    out = []
-    with open(path, "rb") as f:
-        try:
-            for rec in NonSeekingReader(f).iter_messages(log_time_order=False):
-                out.append(rec)
-        except (McapError, struct.error, EOFError) as err:
-            return out, f"{type(err).__name__}: {err}"
-    return out, None
+class Salvage(NamedTuple):
+    """What ``salvage_messages`` could read from a damaged or truncated file."""
+
+    records: list[tuple[Any, Any, Any]]  # (schema, channel, message), in file order
+    stopped: str | None  # why reading ended before the data section's end (None: it reached it)
+    skipped: list[str]  # the damaged chunks (or unreadable stretches) stepped over, each with why
+    orphans: int  # messages dropped because their channel's definition was lost
+
+    def summary(self) -> str:
+        n = len(self.skipped)
+        text = f"{n} damaged chunk{'' if n == 1 else 's'} skipped"
+        if n:
+            text += " (" + "; ".join(self.skipped[:3]) + ("; ..." if n > 3 else "") + ")"
+        if self.orphans:
+            text += f", {self.orphans} messages dropped (their channel was defined in a damaged chunk)"
+        if self.stopped:
+            text += f", reading stopped at: {self.stopped}"
+        return text
+
+
+_CHUNK_MARKERS = (b"\x04\x00\x00\x00zstd", b"\x03\x00\x00\x00lz4")
+_MARKER_AT = _FRAME.size + _CHUNK_HEAD.size - 4  # a chunk's compression name (with its length) starts here
+
+
+def _next_chunk(r: SafeMcapReader, pos: int, known: list[int]) -> int | None:
+    """The first chunk record after ``pos``: from the chunk index if there is one, else the first place
+    that looks like the start of a zstd or lz4 chunk (scanned in 1 MiB windows, so each byte once)."""
+    if known:
+        return next((k for k in known if k > pos), None)
+    start, window = pos + 1, 1 << 20
+    while start < r.size:
+        r._f.seek(start)
+        buf = r._f.read(window + 64)
+        best = None
+        for marker in _CHUNK_MARKERS:
+            i = buf.find(marker)
+            while i != -1 and (best is None or start + i - _MARKER_AT < best):
+                cand = start + i - _MARKER_AT
+                if cand > pos:
+                    try:
+                        if r.frame(cand)[0] == Opcode.CHUNK:
+                            best = cand
+                            break
+                    except McapFileError:
+                        pass
+                i = buf.find(marker, i + 1)
+        if best is not None:
+            return best
+        start += window
+    return None
+
+
+def salvage_messages(path: str | os.PathLike) -> Salvage:
+    """Every message of a damaged or truncated file that can be trusted, in file order.
+
+    That is the messages of each chunk that is complete, decompresses to its declared size and matches
+    its CRC (when it has one), and the messages outside chunks. A damaged chunk is skipped (``skipped``
+    says which and why) and reading goes on with the next record; if a record's framing itself is
+    damaged, reading resumes at the next chunk (from the chunk index, or the next chunk header found).
+    A truncated file gives every complete chunk. InputError only when the file is not an MCAP file.
+    """
+    name = os.fspath(path)
+    records: list[tuple[Any, Any, Any]] = []
+    skipped: list[str] = []
+    orphans, stopped = 0, None
+    try:
+        with open(name, "rb") as f:
+            r = SafeMcapReader(f)
+            schemas: dict[int, Schema] = {}
+            channels: dict[int, Channel] = {}
+            known: list[int] = []
+            try:  # a complete file's summary defines the channels even if their chunk is damaged
+                summary = r.get_summary()
+            except McapError:
+                summary = None
+            if summary is not None:
+                schemas.update(summary.schemas)
+                channels.update(summary.channels)
+                known = sorted({ci.chunk_start_offset for ci in summary.chunk_indexes})
+
+            def take(rec: McapRecord) -> None:
+                nonlocal orphans
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
+                        orphans += 1
+                    else:
+                        records.append((schemas.get(ch.schema_id) if ch.schema_id else None, ch, rec))
+
+            pos = _MAGIC_SIZE
+            while pos < r.size:  # every pass moves pos forward
+                try:
+                    opcode, length = r.frame(pos)
+                except McapFileError as err:
+                    nxt = _next_chunk(r, pos, known)
+                    if nxt is None:
+                        stopped = str(err)
+                        break
+                    skipped.append(f"bytes {pos}-{nxt}: {err}")
+                    pos = nxt
+                    continue
+                if opcode in (Opcode.FOOTER, Opcode.DATA_END):
+                    break
+                if opcode == Opcode.CHUNK:
+                    try:
+                        chunk = r.chunk_records(r.chunk_head(pos, length))
+                    except (DamagedChunk, McapLimitError) as err:
+                        skipped.append(str(err))
+                    else:
+                        for rec in chunk:
+                            take(rec)
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                    try:
+                        take(r.record(pos, opcode, length))
+                    except McapFileError as err:
+                        skipped.append(str(err))
+                pos += _FRAME.size + length
+    except _READ_ERRORS as err:
+        raise read_error(name, err) from err
+    return Salvage(records, stopped, skipped, orphans)

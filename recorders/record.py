@@ -9,7 +9,9 @@ from pathlib import Path
 
 import zenoh
 
-from .mcap_io import McapRecordWriter, salvage_messages
+from pagstream.errors import InputError
+
+from .mcap_io import McapRecordWriter, Salvage, salvage_messages
 
 __all__ = ["record", "recover"]
 
@@ -56,11 +58,17 @@ def record(
     return dict(w.counts)
 
 
-def recover(broken: str | os.PathLike, out: str | os.PathLike) -> tuple[int, str | None]:
-    """Copy every complete chunk's messages of a truncated MCAP into a new, finished file."""
-    records, err = salvage_messages(broken)
+def recover(broken: str | os.PathLike, out: str | os.PathLike) -> tuple[int, Salvage]:
+    """Copy the messages of every intact chunk of a truncated or damaged MCAP into a new, finished file.
+
+    Returns the number of messages written and what ``salvage_messages`` found (the damaged chunks it
+    skipped and why, and where reading stopped). InputError, and no output written, when nothing can be
+    salvaged."""
+    s = salvage_messages(broken)
+    if not s.records:
+        raise InputError(f"{os.fspath(broken)}: nothing could be salvaged ({s.summary()})")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     with McapRecordWriter(out) as w:
-        for schema, channel, m in records:
+        for schema, channel, m in s.records:
             w.write_raw(channel.topic, schema.name if schema else "pag.Raw", bytes(m.data), m.log_time, m.publish_time)
-    return len(records), err
+    return len(s.records), s

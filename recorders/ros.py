@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from pagstream.errors import InputError
 from pagstream.records import robot_name
 from pagstream.run import Run
+
+from .mcap_io import SafeMcapReader, read_error
 
 __all__ = ["RosOptions", "is_ros1_bag", "is_ros2_bag", "is_ros_bag", "bag_topics", "ros_run", "ros2_run", "POSE_TYPES"]
 
@@ -57,7 +58,7 @@ def bag_topics(path: str | os.PathLike) -> dict[str, str]:
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
-            r = make_reader(f)
+            r = SafeMcapReader(f)  # chunks within the size caps only (a bag may be hostile)
             summ = r.get_summary()
             if summ is not None:
                 return {
@@ -66,18 +67,16 @@ def bag_topics(path: str | os.PathLike) -> dict[str, str]:
                     if c.schema_id in summ.schemas
                 }
             return {ch.topic: sc.name for sc, ch, _ in r.iter_messages() if sc}
-    except FileNotFoundError as err:
-        raise InputError(f"{name}: no such file") from err
-    except (McapError, struct.error, ValueError) as err:
-        raise InputError(f"{name}: not a readable MCAP file ({err})") from err
+    except (OSError, McapError, struct.error, ValueError, EOFError) as err:
+        raise read_error(name, err) from err
 
 
 def is_ros2_bag(path: str | os.PathLike) -> bool:
     """True when the file's channels are CDR-encoded ROS 2 messages."""
     try:
         with open(path, "rb") as f:
-            summ = make_reader(f).get_summary()
-    except (OSError, McapError, struct.error, ValueError):
+            summ = SafeMcapReader(f).get_summary()  # reads no chunk
+    except (OSError, McapError, struct.error, ValueError, EOFError):
         return False
     return bool(summ) and any(c.message_encoding == "cdr" for c in summ.channels.values())
 
@@ -124,10 +123,13 @@ def _ros2_reader(name: str):
     topics = bag_topics(name)
 
     def iterate(wanted: list[str]):
-        with open(name, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _, channel, message, ros in reader.iter_decoded_messages(topics=wanted):
-                yield channel.topic, int(message.log_time), ros
+        try:
+            with open(name, "rb") as f:
+                reader = SafeMcapReader(f, decoder_factories=[DecoderFactory()])
+                for _, channel, message, ros in reader.iter_decoded_messages(topics=wanted):
+                    yield channel.topic, int(message.log_time), ros
+        except (OSError, McapError, struct.error, ValueError, EOFError, IndexError) as err:
+            raise read_error(name, err) from err
 
     return topics, iterate
 
