@@ -250,9 +250,8 @@ def _check_meta(meta: Any, name: str) -> dict[str, Any]:
     return meta
 
 
-def load_model(path: str | os.PathLike) -> TaskModel:
-    """Read a model file; ModelError (naming the file) if it is not one, was modified, or is incompatible."""
-    name = os.fspath(path)
+def _read_model_file(name: str) -> tuple[dict[str, Any], bytes]:
+    """``(meta, skops blob)`` of a model file, every size bounded before it is read or inflated."""
     try:
         with open(name, "rb") as f:
             size = os.fstat(f.fileno()).st_size
@@ -280,15 +279,11 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         meta = json.loads(meta_bytes)
     except (ValueError, RecursionError) as err:  # ValueError covers bad UTF-8
         raise ModelError(f"{name}: meta.json is not valid JSON ({type(err).__name__}: {str(err)[:80]})") from err
-    meta = _check_meta(meta, name)
-    trained = meta["versions"]["scikit-learn"]
-    if _minor(trained) != _minor(sklearn.__version__):
-        raise ModelError(
-            f"{name}: trained with scikit-learn {trained:.40}, this is {sklearn.__version__}; "
-            "retrain with pagstream train"
-        )
-    if hashlib.sha256(blob).hexdigest() != meta["estimators_sha256"]:
-        raise ModelError(f"{name}: the estimators do not match the hash in meta.json (file modified); refusing to load")
+    return _check_meta(meta, name), blob
+
+
+def _load_estimators(blob: bytes, name: str) -> dict[str, Any]:
+    """The skops payload, after checking the archive's shape and that it holds only trusted types."""
     try:
         _check_skops_archive(blob, name)
     except (KeyError, RecursionError, *_ZIP_ERRORS) as err:
@@ -305,6 +300,22 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         raise ModelError(f"{name}: unreadable estimators ({type(err).__name__}: {err})") from err
     if not isinstance(payload, dict) or "estimator" not in payload:
         raise ModelError(f"{name}: the estimators are a {type(payload).__name__}, not pagstream's estimator record")
+    return payload
+
+
+def load_model(path: str | os.PathLike) -> TaskModel:
+    """Read a model file; ModelError (naming the file) if it is not one, was modified, or is incompatible."""
+    name = os.fspath(path)
+    meta, blob = _read_model_file(name)
+    trained = meta["versions"]["scikit-learn"]
+    if _minor(trained) != _minor(sklearn.__version__):
+        raise ModelError(
+            f"{name}: trained with scikit-learn {trained:.40}, this is {sklearn.__version__}; "
+            "retrain with pagstream train"
+        )
+    if hashlib.sha256(blob).hexdigest() != meta["estimators_sha256"]:
+        raise ModelError(f"{name}: the estimators do not match the hash in meta.json (file modified); refusing to load")
+    payload = _load_estimators(blob, name)
     return TaskModel(
         task=meta["task"],
         encoder=meta["encoder"],

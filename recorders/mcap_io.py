@@ -779,6 +779,71 @@ def _next_chunk(r: SafeMcapReader, pos: int, known: list[int]) -> int | None:
     return None
 
 
+class _Salvager:
+    """The state of one salvage: schemas and channels seen, messages kept, what was skipped."""
+
+    def __init__(self, r: SafeMcapReader):
+        self.r = r
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.records: list[tuple[Any, Any, Any]] = []
+        self.skipped: list[str] = []
+        self.orphans = 0
+        self.stopped: str | None = None
+        self.known: list[int] = []
+        try:  # a complete file's summary defines the channels even if their chunk is damaged
+            summary = r.get_summary()
+        except McapError:
+            summary = None
+        if summary is not None:
+            self.schemas.update(summary.schemas)
+            self.channels.update(summary.channels)
+            self.known = sorted({ci.chunk_start_offset for ci in summary.chunk_indexes})
+
+    def take(self, rec: McapRecord) -> None:
+        if isinstance(rec, Schema):
+            self.schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            self.channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            ch = self.channels.get(rec.channel_id)
+            if ch is None:
+                self.orphans += 1
+            else:
+                self.records.append((self.schemas.get(ch.schema_id) if ch.schema_id else None, ch, rec))
+
+    def walk(self) -> None:
+        """Every record from the magic on; every pass moves ``pos`` forward."""
+        r, pos = self.r, _MAGIC_SIZE
+        while pos < r.size:
+            try:
+                opcode, length = r.frame(pos)
+            except McapFileError as err:
+                nxt = _next_chunk(r, pos, self.known)
+                if nxt is None:
+                    self.stopped = str(err)
+                    return
+                self.skipped.append(f"bytes {pos}-{nxt}: {err}")
+                pos = nxt
+                continue
+            if opcode in (Opcode.FOOTER, Opcode.DATA_END):
+                return
+            if opcode == Opcode.CHUNK:
+                try:
+                    chunk = r.chunk_records(r.chunk_head(pos, length))
+                except (DamagedChunk, McapLimitError) as err:
+                    self.skipped.append(str(err))
+                else:
+                    for rec in chunk:
+                        self.take(rec)
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                try:
+                    self.take(r.record(pos, opcode, length))
+                except McapFileError as err:
+                    self.skipped.append(str(err))
+            pos += _FRAME.size + length
+
+
 def salvage_messages(path: str | os.PathLike) -> Salvage:
     """Every message of a damaged or truncated file that can be trusted, in file order.
 
@@ -789,65 +854,10 @@ def salvage_messages(path: str | os.PathLike) -> Salvage:
     A truncated file gives every complete chunk. InputError only when the file is not an MCAP file.
     """
     name = os.fspath(path)
-    records: list[tuple[Any, Any, Any]] = []
-    skipped: list[str] = []
-    orphans, stopped = 0, None
     try:
         with open(name, "rb") as f:
-            r = SafeMcapReader(f)
-            schemas: dict[int, Schema] = {}
-            channels: dict[int, Channel] = {}
-            known: list[int] = []
-            try:  # a complete file's summary defines the channels even if their chunk is damaged
-                summary = r.get_summary()
-            except McapError:
-                summary = None
-            if summary is not None:
-                schemas.update(summary.schemas)
-                channels.update(summary.channels)
-                known = sorted({ci.chunk_start_offset for ci in summary.chunk_indexes})
-
-            def take(rec: McapRecord) -> None:
-                nonlocal orphans
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None:
-                        orphans += 1
-                    else:
-                        records.append((schemas.get(ch.schema_id) if ch.schema_id else None, ch, rec))
-
-            pos = _MAGIC_SIZE
-            while pos < r.size:  # every pass moves pos forward
-                try:
-                    opcode, length = r.frame(pos)
-                except McapFileError as err:
-                    nxt = _next_chunk(r, pos, known)
-                    if nxt is None:
-                        stopped = str(err)
-                        break
-                    skipped.append(f"bytes {pos}-{nxt}: {err}")
-                    pos = nxt
-                    continue
-                if opcode in (Opcode.FOOTER, Opcode.DATA_END):
-                    break
-                if opcode == Opcode.CHUNK:
-                    try:
-                        chunk = r.chunk_records(r.chunk_head(pos, length))
-                    except (DamagedChunk, McapLimitError) as err:
-                        skipped.append(str(err))
-                    else:
-                        for rec in chunk:
-                            take(rec)
-                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-                    try:
-                        take(r.record(pos, opcode, length))
-                    except McapFileError as err:
-                        skipped.append(str(err))
-                pos += _FRAME.size + length
+            s = _Salvager(SafeMcapReader(f))
+            s.walk()
     except _READ_ERRORS as err:
         raise read_error(name, err) from err
-    return Salvage(records, stopped, skipped, orphans)
+    return Salvage(s.records, s.stopped, s.skipped, s.orphans)
