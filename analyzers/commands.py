@@ -49,12 +49,13 @@ def demo(a: argparse.Namespace) -> int:
     from .review import review as log_review
 
     models = _models(a.model if a.model is not None else [])
-    encoder, base, step = options.encoding(a, models)
+    enc = options.encoding(a, models)
     targets = [RerunTarget("save", a.output)]
     rep = log_review(
-        _paths([a.recordings]), targets=targets, encoder=encoder, base=base, step=step,
-        recording_id="pagstream-demo", models=models,
+        _paths([a.recordings]), targets=targets, encoding=enc, recording_id="pagstream-demo", models=models,
+        strict=a.strict,
     )  # fmt: skip
+    base, step = enc.base, enc.step
     print(f"{len(rep.runs)} bundled runs, {rep.runs[0].encoder}/DCC{base}, step {step * 1000:g} mm, rolling classifier")
     print(
         f"{'run':<32} {'set':<13} {'outcome':<8} {'predicted':<9} {'behavior':>8} {'dur s':>6} {'symbols':>7}"
@@ -106,8 +107,8 @@ def review(a: argparse.Namespace) -> int:
     if not targets:
         targets = [RerunTarget("save", "pagstream-review.rrd")]
     models = _models(a.model)
-    encoder, base, step = options.encoding(a, models)
-    rep = log_review(paths, targets=targets, encoder=encoder, base=base, step=step, models=models, ros=_ros(a))
+    enc = options.encoding(a, models)
+    rep = log_review(paths, targets=targets, encoding=enc, models=models, ros=_ros(a), strict=a.strict)
     said = {"save": "wrote {}", "connect": "sent to {}", "spawn": "sent to the spawned viewer"}
     where = [said[t.kind].format(t.arg or "the default viewer") for t in targets if t.kind in said and t not in web]
     print(f"{len(rep.runs)} runs as entities robots/<run>; {', '.join(where)}")
@@ -164,7 +165,7 @@ def encode(a: argparse.Namespace) -> int:
     paths = _paths(a.recordings)
     if a.output and len(paths) != 1:
         raise UsageError("-o/--output takes exactly one input recording")
-    encoded = analyze_recordings(paths, a.encoder, a.base, a.step, ros=_ros(a))
+    encoded = analyze_recordings(paths, options.encoding(a, None), ros=_ros(a))
     if a.json:
         print(json.dumps([encoded_to_json(e) for e in encoded]))
     else:
@@ -197,18 +198,27 @@ def _encode_parser(sub, name: str, summary: str) -> None:
 
 # -- train, evaluate ----------------------------------------------------------------------------
 def train(a: argparse.Namespace) -> int:
+    from pagstream.recorders.sources import read_runs
+    from pagstream.task import Task
     from pagstream.training import expected_fit_warnings, fit_task
 
-    from .evaluate import load_labelled
+    from .evaluate import label_runs
     from .model_files import save_model
 
-    runs = load_labelled(_paths(a.recordings), a.encoder, a.base, a.step)
+    raw = [r for p in _paths(a.recordings) for r in read_runs(p)]
+    task = Task.from_runs(raw, step=a.step, max_speed=a.max_speed)
+    runs = label_runs(raw, a.encoder, a.base, task.step, task.max_speed)
     with expected_fit_warnings():
-        model = fit_task(runs, a.task, encoder=a.encoder.upper(), base=a.base, step=a.step, tune=not a.no_tune)
+        model = fit_task(
+            runs, a.task, encoder=a.encoder.upper(), base=a.base, step=task.step, max_speed=task.max_speed,
+            tune=not a.no_tune,
+        )  # fmt: skip
     meta = save_model(model, a.output)
+    how = "given" if a.step else "chosen from the recordings"
     print(
         f"wrote {a.output}: {a.task} model on {model.n_samples} samples from {len(runs)} runs, "
-        f"classes {', '.join(model.classes)}, params {meta['params'] or 'default'}"
+        f"classes {', '.join(model.classes)}, params {meta['params'] or 'default'}; "
+        f"step {task.step * 1000:g} mm ({how}), jumps above {task.max_speed:.3g} m/s"
     )
     return 0
 
@@ -227,7 +237,7 @@ def _train_parser(sub, name: str, summary: str) -> None:
     p.add_argument("--task", required=True, choices=["behavior", "outcome", "kind"])
     p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.pagmodel)")
     p.add_argument("--no-tune", action="store_true", help="keep default hyper-parameters (no inner CV)")
-    options.encoder(p)
+    options.encoder(p, training=True)
     p.set_defaults(run=train)
 
 
@@ -247,7 +257,8 @@ def _protocol(a: argparse.Namespace, paths: list[Path]) -> dict:
 
     ks = [2, 5, 10] if a.quick else a.ks
     repeats = 3 if a.quick else a.repeats
-    by_enc = {e: ev.load_labelled(paths, e, a.base, a.step) for e in a.encoders.split(",")}
+    enc = options.encoding(a, None)
+    by_enc = {e: ev.load_labelled(paths, e, enc.base, enc.step, enc.max_speed) for e in a.encoders.split(",")}
     rows = ev.protocol(by_enc, base=a.base, ks=ks, repeats=repeats, progress=not a.json, n_jobs=a.jobs)
     if not a.json:
         print(f"paper protocol: k-fold CV for k in {ks[0]}..{ks[-1]} ({len(ks)} values), {repeats} shuffles each")
@@ -281,16 +292,19 @@ def evaluate(a: argparse.Namespace) -> int:
         if a.protocol == "paper":
             out["protocol"] = _protocol(a, paths)
         if a.online and a.cv:
-            enc = a.encoders.split(",")[-1]
-            runs = ev.load_labelled(paths, enc, a.base, a.step)
+            enc = options.encoding(a, None)._replace(encoder=a.encoders.split(",")[-1])
+            runs = ev.load_labelled(paths, *enc)
             out["online_cv"] = ev.cross_validated_online(
-                runs, encoder=enc.upper(), base=a.base, step=a.step, folds=a.cv
+                runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, folds=a.cv
             )
             if not a.json:
                 print(ev.format_online(out["online_cv"]))
         elif a.model is not None or a.online:
+            from .model_files import check_fit
+
             models = _models(a.model or [])
             runs = ev.load_labelled(paths, *options.encoding(a, models))
+            check_fit(models, [lr.run for lr in runs], strict=a.strict)
             if a.model is not None:
                 out["models"] = _model_scores(a, models, runs)
             if a.online:
@@ -300,9 +314,7 @@ def evaluate(a: argparse.Namespace) -> int:
     if a.plots:
         from .plots import evaluation_plots
 
-        out["plots"] = [
-            str(p) for p in evaluation_plots(paths, out, Path(a.plots), a.encoders.split(",")[-1], a.base, a.step)
-        ]
+        out["plots"] = [str(p) for p in evaluation_plots(paths, out, Path(a.plots), options.encoding(a, None))]
         if not a.json:
             print("wrote " + ", ".join(out["plots"]))
     if not out:
@@ -352,7 +364,7 @@ def analyze(a: argparse.Namespace) -> int:
     from .live import serve
 
     models = _models(a.model if a.model is not None else [])
-    return serve(a, models, *options.encoding(a, models))
+    return serve(a, models, options.encoding(a, models))
 
 
 def _analyze_parser(sub, name: str, summary: str) -> None:

@@ -17,7 +17,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC, LinearSVC
 
 from pagstream.classifiers import RollingClassifier
-from pagstream.dataset import EXTRAS, SETS, LabelledRun, dedupe_runs, feature_matrix, select_sets, task_samples
+from pagstream.dataset import EXTRAS, LabelledRun, dedupe_runs, feature_matrix, task_samples
 from pagstream.encoders import DEFAULT_STEP
 from pagstream.errors import InputError
 from pagstream.features import SymbolAligner
@@ -29,6 +29,7 @@ from pagstream.training import GRIDS, TaskModel, cv_splitter, expected_fit_warni
 __all__ = [
     "PAPER",
     "load_labelled",
+    "label_runs",
     "paper_methods",
     "protocol",
     "evaluate_model",
@@ -42,15 +43,43 @@ __all__ = [
 
 # The paper's published averages (FF, DCC19, SVC linear kernel).
 PAPER = {"behavior": 0.72, "outcome": 0.86}
+PAPER_SETS = {"C": "real_success", "B": "sim_failure", "F": "real_failure"}
+"""The paper's letters for the HIRO data sets (the ``source`` names ``pagstream import hiro`` writes)."""
 DATASETS = {"behavior": ["C", "B", "F", "BC", "CF", "BCF"], "outcome": ["BC", "CF", "BCF"]}
 
 
+def data_sets(runs: Sequence[LabelledRun], task: str) -> dict[str, list[LabelledRun]]:
+    """The data sets the protocol runs on: the paper's (C, B, F and unions) for HIRO's sets, else
+    every ``source`` on its own and, with several, all of them together."""
+    sources = sorted({lr.run.source for lr in runs})
+    if set(sources) <= set(PAPER_SETS.values()):
+        return {n: [lr for lr in runs if lr.run.source in {PAPER_SETS[c] for c in n}] for n in DATASETS[task]}
+    out = {src or "(no source)": [lr for lr in runs if lr.run.source == src] for src in sources}
+    if len(sources) > 1:
+        out["all"] = list(runs)
+    return out
+
+
+def label_runs(
+    runs: Sequence[Run],
+    encoder: str = "aff",
+    base: int = 19,
+    step: float = DEFAULT_STEP,
+    max_speed: float | None = None,
+) -> list[LabelledRun]:
+    """Runs with their grammars; runs with identical trajectories kept once."""
+    return dedupe_runs([LabelledRun(r, r.encode(encoder, base, step, max_speed=max_speed), step) for r in runs])
+
+
 def load_labelled(
-    paths: Sequence[str | os.PathLike], encoder: str = "aff", base: int = 19, step: float = DEFAULT_STEP
+    paths: Sequence[str | os.PathLike],
+    encoder: str = "aff",
+    base: int = 19,
+    step: float = DEFAULT_STEP,
+    max_speed: float | None = None,
 ) -> list[LabelledRun]:
     """Every run of the recordings with its grammar; runs with identical trajectories kept once."""
-    runs = [r for p in paths for r in read_runs(p)]
-    return dedupe_runs([LabelledRun(r, r.encode(encoder, base, step), step) for r in runs])
+    return label_runs([r for p in paths for r in read_runs(p)], encoder, base, step, max_speed)
 
 
 def paper_methods() -> dict[str, Any]:
@@ -214,8 +243,8 @@ def protocol(
     jobs = []
     for enc, runs in runs_by_encoder.items():
         for task in tasks:
-            for ds in DATASETS[task]:
-                samples = task_samples(select_sets(runs, ds), task)
+            for ds, subset in data_sets(runs, task).items():
+                samples = task_samples(subset, task)
                 if len({s.label for s in samples}) < 2:
                     continue
                 X, y, _ = feature_matrix(samples, extras=True)
@@ -264,11 +293,17 @@ def evaluate_model(model: TaskModel, runs: Sequence[LabelledRun]) -> dict[str, A
     }
 
 
-def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, threshold: float) -> dict[str, Any]:
+def _prior_behavior(rc: RollingClassifier) -> str:
+    """What the tracker says before the first symbol: its most likely first behavior (learned)."""
+    return rc.behaviors[int(np.argmax(rc.tracker.start_))]
+
+
+def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, threshold: float | None) -> dict[str, Any]:
     """One run through the pipeline with the rolling classifier: frame accuracy, transition
     delays, final call, lead or false alarm."""
     run = lr.run
-    res = analyze_run(run, RobotPipeline(model.encoder.lower(), model.base, model.step, classifier=rc))
+    speed = model.robot_task.max_speed if model.robot_task is not None else None
+    res = analyze_run(run, RobotPipeline(model.encoder.lower(), model.base, model.step, max_speed=speed, classifier=rc))
     seq = [a.behavior for a in res.annotations]
     times = [a.t_ns for a in res.annotations]
     row: dict[str, Any] = {
@@ -277,7 +312,7 @@ def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, thresh
         "outcome": run.outcome,
         "final": res.final.outcome if res.final else None,
         "threshold": threshold,
-        "frame_accuracy": frame_accuracy(run, res, rc.behaviors[0]),
+        "frame_accuracy": frame_accuracy(run, res, _prior_behavior(rc)) if rc.tracker is not None else None,
         "delays_s": [],
     }
     if row["frame_accuracy"] is not None:
@@ -285,6 +320,8 @@ def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, thresh
             hit = next((i for i in range(len(seq)) if times[i] >= t0 and seq[i] == b), None)
             if hit is not None:
                 row["delays_s"].append((times[hit] - t0) / 1e9)
+    if threshold is None:
+        return row
     cross = np.flatnonzero(np.array([a.outcome_score for a in res.annotations]) >= threshold)
     if run.outcome == "failure":
         row["lead_s"] = (int(run.t[-1]) - times[cross[0]]) / 1e9 if cross.size else 0.0
@@ -305,16 +342,22 @@ def summarize(per_run: list[dict[str, Any]]) -> dict[str, Any]:
     failed = [r for r in per_run if "lead_s" in r]
     return {
         "runs": len(per_run),
-        "frame_accuracy_real": mean(r["frame_accuracy"] for r in frame if r["source"] in (SETS["C"], SETS["F"])),
         "frame_accuracy_all": mean(r["frame_accuracy"] for r in frame),
+        "frame_accuracy_by_source": {
+            src: mean(r["frame_accuracy"] for r in frame if r["source"] == src)
+            for src in sorted({r["source"] for r in frame})
+        },
         "transition_delay_s_median": float(np.median(delays)) if delays else None,
         "transitions_detected": len(delays),
         "final_outcome_accuracy": mean(r["final"] == r["outcome"] for r in per_run if r["outcome"]),
         "failure_lead_s_mean": mean(r["lead_s"] for r in failed),
-        "failure_lead_s_mean_real": mean(r["lead_s"] for r in failed if r["source"] == SETS["F"]),
+        "failure_lead_s_by_source": {
+            src: mean(r["lead_s"] for r in failed if r["source"] == src)
+            for src in sorted({r["source"] for r in failed})
+        },
         "failures_flagged": mean(r["lead_s"] > 0 for r in failed),
         "false_alarm_rate": mean(r["false_alarm"] for r in per_run if "false_alarm" in r),
-        "threshold": mean(r["threshold"] for r in per_run),
+        "threshold": mean(r["threshold"] for r in per_run if r["threshold"] is not None),
         "per_run": per_run,
     }
 
@@ -322,8 +365,9 @@ def summarize(per_run: list[dict[str, Any]]) -> dict[str, Any]:
 def online_metrics(models: dict[str, TaskModel], runs: Sequence[LabelledRun]) -> dict[str, Any]:
     """Frame-wise behavior accuracy, transition delays, final outcome accuracy, failure lead and false alarms."""
     rc = RollingClassifier.from_models(models)
-    thr = models["outcome"].scorer.threshold
-    return summarize([_online_row(models["behavior"], rc, lr, thr) for lr in runs])
+    thr = models["outcome"].scorer.threshold if "outcome" in models else None
+    any_model = models.get("behavior") or models["outcome"]
+    return summarize([_online_row(any_model, rc, lr, thr) for lr in runs])
 
 
 def cross_validated_online(
@@ -352,29 +396,20 @@ def format_online(on: dict) -> str:
     def sec(v):
         return "n/a" if v is None else f"{v:.2f} s"
 
-    return "\n".join(
-        [
-            f"online, {on['runs']} runs (no transitions used):",
-            f"  frame-wise behavior accuracy: real runs {pct(on['frame_accuracy_real'])},"
-            f" all {pct(on['frame_accuracy_all'])}",
-            f"  transitions detected: {on['transitions_detected']},"
-            f" median delay {sec(on['transition_delay_s_median'])}",
+    by_src = ", ".join(f"{k or '?'} {pct(v)}" for k, v in on["frame_accuracy_by_source"].items())
+    lines = [
+        f"online, {on['runs']} runs (no transitions used):",
+        f"  frame-wise behavior accuracy: all {pct(on['frame_accuracy_all'])}" + (f" ({by_src})" if by_src else ""),
+        f"  transitions detected: {on['transitions_detected']}, median delay {sec(on['transition_delay_s_median'])}",
+    ]
+    if on["threshold"] is not None:
+        leads = ", ".join(f"{k or '?'} {sec(v)}" for k, v in on["failure_lead_s_by_source"].items())
+        lines += [
             f"  outcome at the end of the run: {pct(on['final_outcome_accuracy'])}",
-            f"  failures flagged {pct(on['failures_flagged'])},"
-            f" mean lead before the end {sec(on['failure_lead_s_mean'])}"
-            f" (real failures {sec(on['failure_lead_s_mean_real'])}); threshold {on['threshold']:.3f}",
+            f"  failures flagged {pct(on['failures_flagged'])}, mean lead before the end "
+            f"{sec(on['failure_lead_s_mean'])}"
+            + (f" ({leads})" if leads else "")
+            + f"; threshold {on['threshold']:.3f}",
             f"  false alarms on successful runs: {pct(on['false_alarm_rate'])}",
         ]
-    )
-
-
-def format_model_scores(task: str, res: dict[str, Any]) -> str:
-    """``evaluate_model``'s figures and confusion matrix as lines of text."""
-    lines = [
-        f"{task}: {res['n']} samples, accuracy {res['accuracy']:.1%}, balanced accuracy {res['balanced_accuracy']:.1%};"
-        " by set " + ", ".join(f"{k or '?'} {v:.1%}" for k, v in res["by_source"].items()),
-        f"  confusion (rows true, columns predicted: {', '.join(res['labels'])}):",
-    ]
-    for lab, row in zip(res["labels"], res["confusion"], strict=True):
-        lines.append(f"    {lab:<10} {' '.join(f'{v:4d}' for v in row)}")
     return "\n".join(lines)

@@ -38,7 +38,7 @@ class Analyzer:
 
     Parameters
     ----------
-    encoder, base, step : the encoding (see ``RobotPipeline``)
+    encoder, base, step, max_speed : the encoding (see ``RobotPipeline``)
     models : dict of task models or None
         With a behavior and an outcome model, every robot gets a rolling classifier.
     emit : callable(robot, stream, payload bytes, log_time ns, attachment) or None
@@ -60,6 +60,7 @@ class Analyzer:
         encoder: str = "aff",
         base: int = 19,
         step: float = DEFAULT_STEP,
+        max_speed: float | None = None,
         models: dict | None = None,
         emit: Callable[[str, str, bytes, int, Any], None] | None = None,
         record: Callable[[str, bytes, int], None] | None = None,
@@ -68,7 +69,7 @@ class Analyzer:
         idle: float | None = None,
         accept: Callable[[str], bool] | None = None,
     ):
-        self.encoder, self.base, self.step, self.models = encoder, base, step, models
+        self.encoder, self.base, self.step, self.max_speed, self.models = encoder, base, step, max_speed, models
         self.emit, self.record, self.sink, self.idle = emit, record, sink, idle
         self._accept = accept
         self._robots_expr = None
@@ -135,7 +136,9 @@ class Analyzer:
         p = self.robots.get(robot)
         if p is None:
             rc = RollingClassifier.from_models(self.models) if self.models else None
-            p = self.robots[robot] = RobotPipeline(self.encoder, self.base, self.step, classifier=rc)
+            p = self.robots[robot] = RobotPipeline(
+                self.encoder, self.base, self.step, max_speed=self.max_speed, classifier=rc
+            )
             log.info("robot %s appeared", robot)
         return p
 
@@ -316,7 +319,7 @@ class _Outputs:
                 part.close()
 
 
-def serve(a, models: dict | None, encoder: str, base: int, step: float) -> int:
+def serve(a, models: dict | None, encoding) -> int:
     """``pagstream analyze``: live from zenoh, or from ``--mcap`` recordings; prints the counters."""
     import json
     import sys
@@ -334,7 +337,8 @@ def serve(a, models: dict | None, encoder: str, base: int, step: float) -> int:
         behaviors = list(models["behavior"].tracker.states_) if models and "behavior" in models else []
         out = _Outputs(a, session, behaviors)
         an = Analyzer(
-            encoder=encoder, base=base, step=step, models=models, emit=out.emit,
+            encoder=encoding.encoder, base=encoding.base, step=encoding.step, max_speed=encoding.max_speed,
+            models=models, emit=out.emit,
             record=out.writer.write_key if out.writer is not None else None, sink=out.sink, robots=a.robots,
             idle=a.idle, accept=shard_filter(a.shard) if a.shard else None,
         )  # fmt: skip

@@ -34,11 +34,12 @@ import pagstream
 from pagstream.dcc import BASE_SIZES
 from pagstream.errors import ModelError
 from pagstream.recordings import MODELS
+from pagstream.task import Task
 from pagstream.training import TaskModel
 
-__all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "DEFAULT_MODELS"]
+__all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "check_fit", "DEFAULT_MODELS"]
 
-FORMAT = "pagstream-model/1"
+FORMAT = "pagstream-model/2"
 TRUSTED = [
     "pagstream.features.SymbolAligner",
     "pagstream.features.NgramHistogram",
@@ -46,6 +47,7 @@ TRUSTED = [
     "pagstream.features.EditDistanceClassifier",
     "pagstream.classifiers.BehaviorTracker",
     "pagstream.classifiers.OutcomeScorer",
+    "sklearn.dummy.DummyClassifier",
 ]
 DEFAULT_MODELS = MODELS
 MAX_MODEL_FILE = 16 * 2**20
@@ -93,6 +95,7 @@ def save_model(model: TaskModel, path: str | os.PathLike) -> dict[str, Any]:
         "n_samples": model.n_samples,
         "training_data_sha256": model.data_sha256,
         "outcome_threshold": model.scorer.threshold if model.scorer else None,
+        "robot_task": model.robot_task.to_json() if model.robot_task else None,
         "versions": {
             "pagstream": pagstream.__version__,
             "scikit-learn": sklearn.__version__,
@@ -329,6 +332,7 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         scorer=payload.get("scorer"),
         n_samples=int(meta.get("n_samples", 0)),
         data_sha256=meta.get("training_data_sha256", ""),
+        robot_task=Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None,
     )
 
 
@@ -347,3 +351,21 @@ def load_models(paths: list[str | os.PathLike] | None = None) -> dict[str, TaskM
     if len(encs) > 1:
         raise ModelError(f"models disagree on encoder/base/step: {sorted(encs)}")
     return out
+
+
+def check_fit(models: dict[str, TaskModel], runs, *, strict: bool = False) -> list[str]:
+    """Warn (once per mismatch, naming the model) when ``runs`` do not fit what the models were
+    trained on; ModelError instead with ``strict``. Returns the warnings."""
+    import logging
+
+    said = []
+    for name, m in sorted(models.items()):
+        if m.robot_task is None:
+            continue
+        for why in m.robot_task.mismatches(runs):
+            said.append(f"the {name} model does not fit these recordings: {why}")
+    if said and strict:
+        raise ModelError(said[0] + " (--strict)")
+    for line in said:
+        logging.getLogger("pagstream").warning("%s", line)
+    return said

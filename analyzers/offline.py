@@ -12,12 +12,21 @@ from pagstream import records as rec
 from pagstream.classifiers import RollingClassifier
 from pagstream.encoders import DEFAULT_STEP, Grammar
 from pagstream.errors import OutputError
+from pagstream.options import Encoding
 from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
 from pagstream.recorders.mcap_io import McapRecordWriter, iter_messages, read_metadata
 from pagstream.recorders.sources import read_runs
 from pagstream.run import Run, segment_grammar
+from pagstream.task import DEFAULT_MAX_SPEED
 
-__all__ = ["AnalyzedRun", "analyze_recordings", "encoded_to_json", "format_encoded", "write_with_grammar"]
+__all__ = [
+    "AnalyzedRun",
+    "read_recordings",
+    "analyze_recordings",
+    "encoded_to_json",
+    "format_encoded",
+    "write_with_grammar",
+]
 
 
 @dataclass
@@ -45,23 +54,31 @@ class AnalyzedRun:
         return [(b, t0, s.tolist()) for b, t0, s in segment_grammar(self.grammar, self.run.transitions)]
 
 
+DEFAULT_ENCODING = Encoding("aff", 19, DEFAULT_STEP, DEFAULT_MAX_SPEED)
+
+
+def read_recordings(paths: list[str | os.PathLike], ros=None) -> list[tuple[str, Run]]:
+    """``(path, run)`` for every run of every recording."""
+    return [(os.fspath(p), run) for p in paths for run in read_runs(p, ros)]
+
+
 def analyze_recordings(
-    paths: list[str | os.PathLike],
-    encoder: str = "aff",
-    base: int = 19,
-    step: float = DEFAULT_STEP,
+    recordings: list[str | os.PathLike] | list[tuple[str, Run]],
+    encoding: Encoding = DEFAULT_ENCODING,
     *,
     models: dict | None = None,
     ros=None,
 ) -> list[AnalyzedRun]:
-    """Every run of every recording through a fresh pipeline (with the rolling classifier when
-    ``models`` are given)."""
+    """Every run of every recording (paths, or ``read_recordings``'s pairs) through a fresh
+    pipeline, with the rolling classifier when ``models`` are given."""
+    items = recordings if recordings and isinstance(recordings[0], tuple) else read_recordings(recordings, ros)
     out = []
-    for p in paths:
-        for run in read_runs(p, ros):
-            rc = RollingClassifier.from_models(models) if models else None
-            pipe = RobotPipeline(encoder, base, step, classifier=rc)
-            out.append(AnalyzedRun(os.fspath(p), run, pipe._name, base, step, analyze_run(run, pipe)))
+    for path, run in items:
+        rc = RollingClassifier.from_models(models) if models else None
+        pipe = RobotPipeline(
+            encoding.encoder, encoding.base, encoding.step, max_speed=encoding.max_speed, classifier=rc
+        )
+        out.append(AnalyzedRun(path, run, pipe._name, encoding.base, encoding.step, analyze_run(run, pipe)))
     return out
 
 

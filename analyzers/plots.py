@@ -93,12 +93,14 @@ def _save(fig, path) -> Path:
     return p
 
 
-def evaluation_plots(paths, out: dict[str, Any], folder: Path, encoder: str, base: int, step: float) -> list[Path]:
-    """PNGs of an evaluation: the recordings' codemap, and whatever the evaluation ``out`` holds
-    (confusion matrices of ``models``, accuracy against k of ``protocol``)."""
+def evaluation_plots(paths, out: dict[str, Any], folder: Path, encoding) -> list[Path]:
+    """PNGs of an evaluation: the recordings' codemap (``encoding``: ``pagstream.options.Encoding``),
+    and whatever the evaluation ``out`` holds (confusion matrices of ``models``, accuracy against k
+    of ``protocol``)."""
     from .evaluate import load_labelled
 
-    runs = load_labelled(paths, encoder, base, step)
+    runs = load_labelled(paths, *encoding)
+    base = encoding.base
     made = [
         plot_codemap(
             [r.grammar.symbol for r in runs],

@@ -19,12 +19,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from pagstream.codemap import behavior_palette, codemap_order
-from pagstream.encoders import DEFAULT_STEP
 from pagstream.errors import PagstreamError
+from pagstream.options import Encoding
 from pagstream.records import Annotation
 
 from .evaluate import frame_accuracy
-from .offline import AnalyzedRun, analyze_recordings
+from .model_files import check_fit
+from .offline import DEFAULT_ENCODING, AnalyzedRun, analyze_recordings, read_recordings
 from .processes import free_port, stop
 from .rerun_sink import RerunSink, RerunTarget, default_blueprint, entity_name, open_stream
 
@@ -61,34 +62,36 @@ def review(
     paths: Sequence[str | os.PathLike],
     *,
     targets: Sequence[RerunTarget] = (),
-    encoder: str = "aff",
-    base: int = 19,
-    step: float = DEFAULT_STEP,
+    encoding: Encoding = DEFAULT_ENCODING,
     recording_id: str | None = None,
     flush_timeout: float = 5.0,
     models: dict | None = None,
+    strict: bool = False,
     ros=None,
 ) -> ReviewReport:
-    """Log every run of the recordings to Rerun (``save``, ``connect`` and ``spawn`` targets)."""
-    runs = analyze_recordings(list(paths), encoder, base, step, models=models, ros=ros)
+    """Log every run of the recordings to Rerun (``save``, ``connect`` and ``spawn`` targets); with
+    ``models``, warn (or refuse, ``strict``) when the recordings do not fit them."""
+    items = read_recordings(list(paths), ros)
+    if models:
+        check_fit(models, [run for _, run in items], strict=strict)
+    runs = analyze_recordings(items, encoding, models=models)
     entities = run_entities(runs)
     rid = recording_id or "review-" + hashlib.sha1("\0".join(e.run.run_id for e in runs).encode()).hexdigest()[:12]
     sink = RerunSink(open_stream(targets, rid, default_blueprint(entities)), flush_timeout=flush_timeout)
     order = codemap_order([e.run.outcome for e in runs], [e.run.source for e in runs], [e.run.run_id for e in runs])
     labels = [f"{runs[i].run.run_id} ({runs[i].run.outcome or '?'})" for i in order]
-    sink.log_codemap(labels, [runs[i].grammar.symbol for i in order], base)
+    sink.log_codemap(labels, [runs[i].grammar.symbol for i in order], encoding.base)
     rep = ReviewReport(runs, entities, labels)
-    names = [b for e in runs for _, b in e.run.transitions] + [
-        a.behavior for e in runs for a in e.result.annotations[:1]
-    ]
+    names = [b for e in runs for _, b in e.run.transitions]
+    first = ""
     if models and "behavior" in models:
         names += list(models["behavior"].tracker.states_)
+        first = models["behavior"].tracker.states_[0]
     palette = behavior_palette(names)
-    first = models["behavior"].tracker.states_[0] if models and "behavior" in models else ""
     for e, ent in zip(runs, entities, strict=True):
         rep.finals.append(e.result.final)
         rep.frame_accuracy.append(frame_accuracy(e.run, e.result, first))
-        sink.log_run(ent, e.run, e.result, encoder=e.encoder, base=base, palette=palette)
+        sink.log_run(ent, e.run, e.result, encoder=e.encoder, base=encoding.base, palette=palette)
     sink.close()
     rep.warnings = dict(sink.warnings)
     return rep

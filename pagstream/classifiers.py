@@ -23,7 +23,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
 from .dataset import EXTRAS
-from .errors import EncodingError, ModelError
+from .errors import EncodingError, InputError, ModelError
 from .features import EditDistanceClassifier, PhaseCounts, PhaseHistogram, pad_grammars
 from .records import Annotation
 
@@ -32,6 +32,7 @@ __all__ = [
     "make_outcome_model",
     "make_kind_model",
     "window_features",
+    "WindowFeatures",
     "BehaviorTracker",
     "OutcomeScorer",
     "RollingClassifier",
@@ -81,25 +82,93 @@ class _LinearCache:
         return state
 
 
-def window_features(symbols: np.ndarray, times_s: np.ndarray, base: int, window: int) -> np.ndarray:
-    """Per-symbol features for online behavior: the last ``window`` symbols' frequencies, path so far
-    (symbols), and seconds since the first symbol. Row k uses symbols ``0..k`` only."""
-    n = len(symbols)
-    onehot = np.zeros((n + 1, base))
-    onehot[np.arange(1, n + 1), np.clip(symbols, 0, base - 1)] = 1.0
-    cum = np.cumsum(onehot, axis=0)
-    lo = np.maximum(np.arange(1, n + 1) - window, 0)
-    hist = (cum[1:] - cum[lo]) / np.minimum(np.arange(1, n + 1), window)[:, None]
-    t = np.asarray(times_s, float)
-    return np.c_[hist, np.log1p(np.arange(n)), np.log1p(np.maximum(t - (t[0] if n else 0.0), 0.0))]
+class WindowFeatures:
+    """Per-symbol features for online behavior, as symbols arrive: the symbol frequencies of the
+    last ``window`` symbols, of the last ``4 * window``, and of the whole run so far, then
+    log(1 + symbols so far) (path, in unit steps) and log(1 + seconds since the first symbol).
+
+    ``push(symbol, t_ns)`` gives one row (scalar arithmetic), ``chunk(symbols, t_ns)`` a row per
+    symbol (array arithmetic); both give the same bits, so any chunking of a run gives the same
+    features, and training (``window_features``) sees exactly what the live classifier sees.
+    """
+
+    def __init__(self, base: int, window: int):
+        self.base, self.window, self.long = int(base), int(window), 4 * int(window)
+        self._recent: deque[int] = deque(maxlen=self.long)
+        self._short = np.zeros(self.base)
+        self._wide = np.zeros(self.base)
+        self._all = np.zeros(self.base)
+        self._n = 0
+        self._t0: int | None = None
+        self._row = np.zeros((1, self.width))
+
+    @property
+    def width(self) -> int:
+        return 3 * self.base + 2
+
+    def push(self, symbol: int, t_ns: int) -> np.ndarray:
+        """The row (shape (1, width)) after one more symbol; a view, overwritten by the next push."""
+        r, w, b = self._recent, self.window, self.base
+        if self._t0 is None:
+            self._t0 = int(t_ns)
+        if len(r) == r.maxlen:
+            self._wide[r[0]] -= 1
+        r.append(symbol)
+        self._wide[symbol] += 1
+        if len(r) > w:
+            self._short[r[-w - 1]] -= 1
+        self._short[symbol] += 1
+        self._all[symbol] += 1
+        self._n += 1
+        n, f = self._n, self._row
+        np.divide(self._short, min(n, w), out=f[0, :b])
+        np.divide(self._wide, min(n, self.long), out=f[0, b : 2 * b])
+        np.divide(self._all, n, out=f[0, 2 * b : 3 * b])
+        f[0, -2], f[0, -1] = math.log1p(n - 1), math.log1p(max((int(t_ns) - self._t0) / 1e9, 0.0))
+        return f
+
+    def chunk(self, symbols: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
+        """A row per symbol (shape (n, width)), as ``push`` would give them one by one."""
+        s = np.asarray(symbols, dtype=np.int64)
+        if not s.size:
+            return np.zeros((0, self.width))
+        if self._t0 is None:
+            self._t0 = int(t_ns[0])
+        b, w, L, n0 = self.base, self.window, self.long, self._n
+        prev = np.fromiter(self._recent, dtype=np.int64, count=len(self._recent))
+        ext = np.concatenate([prev, s])
+        onehot = np.zeros((ext.size + 1, b))
+        onehot[np.arange(1, ext.size + 1), ext] = 1.0
+        cum = np.cumsum(onehot, axis=0)
+        hi = np.arange(prev.size + 1, ext.size + 1)
+        seen = n0 + np.arange(1, s.size + 1)
+        short = (cum[hi] - cum[np.maximum(hi - w, 0)]) / np.minimum(seen, w)[:, None]
+        wide = (cum[hi] - cum[np.maximum(hi - L, 0)]) / np.minimum(seen, L)[:, None]
+        whole = (self._all + (cum[hi] - cum[prev.size])) / seen[:, None]
+        t = [math.log1p(max((v - self._t0) / 1e9, 0.0)) for v in np.asarray(t_ns, dtype=np.int64).tolist()]
+        rows = np.c_[short, wide, whole, [math.log1p(n0 + k) for k in range(s.size)], t]  # math: push's bits
+        self._recent.extend(s[-L:].tolist())
+        recent = np.fromiter(self._recent, dtype=np.int64, count=len(self._recent))
+        self._wide = np.bincount(recent, minlength=b).astype(float)
+        self._short = np.bincount(recent[-w:], minlength=b).astype(float)
+        self._all += np.bincount(s, minlength=b)
+        self._n += s.size
+        return rows
+
+
+def window_features(symbols: np.ndarray, t_ns: np.ndarray, base: int, window: int) -> np.ndarray:
+    """``WindowFeatures`` rows of a whole grammar (symbol times in int ns). Row k uses symbols 0..k only."""
+    return WindowFeatures(base, window).chunk(np.clip(np.asarray(symbols), 0, base - 1), t_ns)
 
 
 class BehaviorTracker(_LinearCache):
-    """Online behavior from the grammar alone: window classifier + left-to-right HMM filter.
+    """Online behavior from the grammar alone: a window classifier filtered by a hidden Markov model.
 
-    The task's behaviors happen in a fixed order (approach, rotation, insertion, mating); a
-    behavior may last no symbol at all (the HIRO logger's one-sample rotations), so the model
-    may also skip one state. Stay probabilities come from the mean segment lengths in training.
+    The states are the task's behaviors, named as in the training transitions; which behavior
+    follows which, and how long each lasts, is learned from the training runs (symbol-level
+    transition counts, with a small floor ``smoothing`` for what was never seen), so any number of
+    behaviors, any order, repeats and cycles work. A behavior that lasted no symbol in a run (the
+    HIRO logger's one-sample rotations) shows up as its neighbours following each other directly.
 
     Parameters
     ----------
@@ -109,55 +178,61 @@ class BehaviorTracker(_LinearCache):
         Symbols in the sliding window.
     C : float
         Inverse regularisation of the window classifier (logistic regression).
+    smoothing : float
+        Probability mass of every transition never seen in training (relative to a row's counts).
     """
 
-    def __init__(self, base: int = 19, window: int = 12, C: float = 1.0):
+    def __init__(self, base: int = 19, window: int = 12, C: float = 1.0, smoothing: float = 1e-4):
         self.base = base
         self.window = window
         self.C = C
+        self.smoothing = smoothing
 
-    def fit(
-        self, sequences: Sequence[tuple[np.ndarray, np.ndarray]], labels: Sequence[np.ndarray], order: Sequence[str]
-    ):
-        """``sequences``: (symbols, times in s) per run; ``labels``: the true behavior of every symbol."""
-        X = np.concatenate([window_features(s, t, self.base, self.window) for s, t in sequences])
-        y = np.concatenate([np.asarray(lab) for lab in labels])
-        self.states_ = [b for b in order if b in set(y.tolist())]
-        self.clf_ = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=5000))
-        self.clf_.fit(X, y)
-        self.__dict__.pop("_linear_cache", None)
-        cls = list(self.clf_.classes_)
-        self._cols = np.array([cls.index(b) for b in self.states_])
-        prior = np.array([(y == b).mean() for b in self.states_])
-        self.prior_ = prior / prior.sum()
-        k = len(self.states_)
-        lengths = {b: [] for b in self.states_}
+    def fit(self, sequences: Sequence[tuple[np.ndarray, np.ndarray]], labels: Sequence[np.ndarray]):
+        """``sequences``: (symbols, their times in int ns) per run; ``labels``: the true behavior of
+        every symbol (``""`` before the first transition: not learned from)."""
+        pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True) if len(lab)]
+        feats = [window_features(s, t, self.base, self.window)[lab != ""] for (s, t), lab in pairs]
+        labels = [lab[lab != ""] for _, lab in pairs]  # before the first transition: unknown, not learned
+        if not any(len(lab) for lab in labels):
+            raise InputError("no run has both symbols and transitions to learn behaviors from")
+        labels = [lab for lab in labels if len(lab)]
+        states: list[str] = []
         for lab in labels:
-            lab = list(lab)
-            i = 0
-            while i < len(lab):
-                j = i
-                while j < len(lab) and lab[j] == lab[i]:
-                    j += 1
-                lengths[lab[i]].append(j - i)
-                i = j
-        A = np.zeros((k, k))
-        for i, b in enumerate(self.states_):
-            mean_len = max(np.mean(lengths[b]) if lengths[b] else 1.0, 1.0)
-            leave = 1.0 / mean_len if i < k - 1 else 0.0
-            A[i, i] = 1.0 - leave
-            if i + 1 < k:
-                A[i, i + 1] = leave * (0.8 if i + 2 < k else 1.0)
-            if i + 2 < k:
-                A[i, i + 2] = leave * 0.2
-        self.transitions_ = A
-        self.start_ = np.eye(k)[0]
+            states += [b for b in dict.fromkeys(lab.tolist()) if b not in states]
+        self.states_ = states
+        y = np.concatenate(labels)
+        self.clf_ = None
+        if len(states) > 1:
+            X = np.concatenate(feats)
+            self.clf_ = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=5000)).fit(X, y)
+            cls = list(self.clf_.classes_)
+            self._cols = np.array([cls.index(b) for b in states])
+        self.__dict__.pop("_linear_cache", None)
+        prior = np.array([(y == b).mean() for b in states])
+        self.prior_ = prior / prior.sum()
+        k = len(states)
+        index = {b: i for i, b in enumerate(states)}
+        counts, first = np.zeros((k, k)), np.zeros(k)
+        for lab in labels:
+            idx = np.array([index[b] for b in lab.tolist()])
+            first[idx[0]] += 1
+            np.add.at(counts, (idx[:-1], idx[1:]), 1.0)
+        floor = self.smoothing * np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
+        A = counts + floor
+        self.transitions_ = A / A.sum(axis=1, keepdims=True)
+        start = first + self.smoothing * max(first.sum(), 1.0)
+        self.start_ = start / start.sum()
         return self
 
     def emissions(self, feats: np.ndarray) -> np.ndarray:
         """Scaled likelihoods p(state | x) / p(state), shape (n, states)."""
+        if self.clf_ is None:  # one behavior: nothing to tell apart
+            return np.ones((feats.shape[0], 1))
         mean, scale, coef, intercept = self._linear(self.clf_)
         z = ((feats - mean) / scale) @ coef.T + intercept
+        if z.shape[1] == 1:  # two behaviors: a binary model's one logit is class 1's against class 0's
+            z = np.concatenate([np.zeros_like(z), z], axis=1)
         z = np.exp(z - z.max(axis=1, keepdims=True))
         p = (z / z.sum(axis=1, keepdims=True))[:, self._cols]
         return np.maximum(p, 1e-9) / self.prior_
@@ -221,13 +296,14 @@ class RollingClassifier:
     ``max_symbols`` (the grammar so far, kept for the outcome) and the window; the transition
     stream is never used. ``flush`` returns the final annotation, whose outcome is the whole-run
     model's prediction, and resets the state for the next run. ``annotate`` is the batch function:
-    one push of every symbol, then flush.
+    one push of every symbol, then flush. Either part may be absent: without a tracker the
+    annotations carry no behavior (``""``, no scores), without an outcome model no outcome (``""``).
 
     Parameters
     ----------
-    tracker : BehaviorTracker (fitted)
-    outcome_model : classifier of whole-run grammars (fitted), classes "success"/"failure"
-    scorer : OutcomeScorer
+    tracker : BehaviorTracker (fitted) or None
+    outcome_model : classifier of whole-run grammars (fitted), classes "success"/"failure", or None
+    scorer : OutcomeScorer or None (with ``outcome_model``)
     score_every : int
         Recompute the outcome score every this many symbols (it is kept in between).
     max_symbols : int
@@ -236,75 +312,64 @@ class RollingClassifier:
 
     def __init__(
         self,
-        tracker: BehaviorTracker,
-        outcome_model,
-        scorer: OutcomeScorer,
+        tracker: BehaviorTracker | None,
+        outcome_model=None,
+        scorer: OutcomeScorer | None = None,
         *,
         score_every: int = 4,
         max_symbols: int = 200_000,
     ):
+        if tracker is None and (outcome_model is None or scorer is None):
+            raise ModelError("the rolling classifier needs a behavior model, an outcome model or both")
         self.tracker = tracker
         self.outcome_model = outcome_model
-        self.scorer = scorer
+        self.scorer = scorer if outcome_model is not None else None
         self.score_every = score_every
         self.max_symbols = max_symbols
+        if tracker is not None:
+            self.base = int(tracker.base)
+        else:
+            self.base = int(scorer.phase_counts().n_symbols)
         self._reset()
 
     @classmethod
     def from_models(cls, models: dict, **kwargs) -> RollingClassifier:
         """From fitted task models by name (``"behavior"`` gives the tracker, ``"outcome"`` the
-        whole-run model and the prefix scorer), as ``load_models`` or ``fit_task`` return them."""
-        missing = [t for t in ("behavior", "outcome") if t not in models]
-        if missing:
+        whole-run model and the prefix scorer), as ``load_models`` or ``fit_task`` return them;
+        either may be missing (``ModelError`` when both are)."""
+        b, o = models.get("behavior"), models.get("outcome")
+        if b is None and o is None:
             raise ModelError(
-                f"the rolling classifier needs a behavior and an outcome model; missing: {', '.join(missing)}"
+                "the rolling classifier needs a behavior or an outcome model; got " + (", ".join(models) or "none")
             )
-        b, o = models["behavior"], models["outcome"]
-        return cls(b.tracker, o.estimator, o.scorer, **kwargs)
+        return cls(b.tracker if b else None, o.estimator if o else None, o.scorer if o else None, **kwargs)
 
     @property
     def behaviors(self) -> list[str]:
-        """The behavior names the tracker knows, in its state order."""
-        return list(self.tracker.states_)
+        """The behavior names the tracker knows, in its state order (empty without a tracker)."""
+        return list(self.tracker.states_) if self.tracker is not None else []
 
     def _reset(self) -> None:
         self._symbols: list[int] = []
-        self._window: deque[int] = deque(maxlen=self.tracker.window)
-        self._counts = np.zeros(self.tracker.base)
+        self._window = WindowFeatures(self.base, self.tracker.window) if self.tracker is not None else None
         self._t0: int | None = None
         self._t_last: int | None = None
         self._alpha: np.ndarray | None = None
         self._score = 0.0
         self._n = 0
-        self._phases = self.scorer.phase_counts()
-        self._feats = np.zeros((1, self.tracker.base + 2))
+        self._phases = self.scorer.phase_counts() if self.scorer is not None else None
         self._last: Annotation | None = None
 
-    def _features(self, symbol: int, t_ns: int) -> np.ndarray:
-        if len(self._window) == self._window.maxlen:
-            self._counts[self._window[0]] -= 1
-        self._window.append(symbol)
-        self._counts[symbol] += 1
-        t = (t_ns - self._t0) / 1e9
-        f = self._feats
-        np.divide(self._counts, len(self._window), out=f[0, :-2])
-        f[0, -2], f[0, -1] = math.log1p(self._n), math.log1p(max(t, 0.0))
-        return f
-
-    def _chunk_features(self, s: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
-        """The rows ``_features`` would give for each symbol of a chunk, computed at once."""
-        prev = np.fromiter(self._window, dtype=np.int64, count=len(self._window))
-        ext = np.concatenate([prev, s])
-        w, base = self.tracker.window, self.tracker.base
-        onehot = np.zeros((ext.size + 1, base))
-        onehot[np.arange(1, ext.size + 1), ext] = 1.0
-        cum = np.cumsum(onehot, axis=0)
-        hi = np.arange(prev.size + 1, ext.size + 1)
-        lo = np.maximum(hi - w, 0)
-        hist = (cum[hi] - cum[lo]) / np.minimum(self._n + np.arange(1, s.size + 1), w)[:, None]
-        t = ((t_ns - self._t0) / 1e9).tolist()
-        log_n = [math.log1p(self._n + k) for k in range(s.size)]  # math, not numpy: the scalar path's bits
-        return np.c_[hist, log_n, [math.log1p(max(v, 0.0)) for v in t]]
+    def _behavior_posteriors(self, s_arr: np.ndarray, t_arr: np.ndarray) -> np.ndarray | None:
+        """The tracker's posterior after each symbol of a chunk (None without a tracker)."""
+        if self.tracker is None:
+            return None
+        if s_arr.size == 1:
+            emissions = self.tracker.emissions(self._window.push(int(s_arr[0]), int(t_arr[0])))
+        else:  # features at once; emissions row by row, so any chunking gives the same bits
+            feats = self._window.chunk(s_arr, t_arr)
+            emissions = np.concatenate([self.tracker.emissions(feats[k : k + 1]) for k in range(s_arr.size)])
+        return self.tracker.filter(emissions, self._alpha)
 
     def push(self, symbols, t_ns) -> list[Annotation]:
         """Annotate after one symbol (an int of the DCC alphabet) completed at ``t_ns`` (int ns), or
@@ -319,24 +384,15 @@ class RollingClassifier:
                 raise EncodingError(f"push expects as many times as symbols, not {t_arr.shape} and {s_arr.shape}")
         if not s_arr.size:
             return []
-        if s_arr.min() < 0 or s_arr.max() >= self.tracker.base:
-            raise EncodingError(f"symbols must lie in 0..{self.tracker.base - 1} (the model's alphabet)")
+        if s_arr.min() < 0 or s_arr.max() >= self.base:
+            raise EncodingError(f"symbols must lie in 0..{self.base - 1} (the model's alphabet)")
         if self._t0 is None:
             self._t0 = int(t_arr[0])
-        if s_arr.size == 1:
-            emissions = self.tracker.emissions(self._features(int(s_arr[0]), int(t_arr[0])))
-        else:  # features at once; emissions row by row, so any chunking gives the same bits
-            feats = self._chunk_features(s_arr, t_arr)
-            emissions = np.concatenate([self.tracker.emissions(feats[k : k + 1]) for k in range(s_arr.size)])
-            for sym in s_arr[max(0, s_arr.size - self.tracker.window) :].tolist():
-                if len(self._window) == self._window.maxlen:
-                    self._counts[self._window[0]] -= 1
-                self._window.append(sym)
-                self._counts[sym] += 1
-        alphas = self.tracker.filter(emissions, self._alpha)
+        alphas = self._behavior_posteriors(s_arr, t_arr)
         out = []
         for k, (sym, t) in enumerate(zip(s_arr.tolist(), t_arr.tolist(), strict=True)):
-            self._alpha = alphas[k]
+            if alphas is not None:
+                self._alpha = alphas[k]
             self._add_symbol(sym)
             out.append(self._annotation(t, self._score))
         self._t_last = int(t_arr[-1])
@@ -348,6 +404,9 @@ class RollingClassifier:
         return self._last
 
     def _add_symbol(self, symbol: int) -> None:
+        self._n += 1
+        if self.scorer is None:
+            return
         self._symbols.append(symbol)
         self._phases.push(symbol)
         if len(self._symbols) > self.max_symbols:
@@ -356,21 +415,21 @@ class RollingClassifier:
             self._phases.flush()
             for s in self._symbols:
                 self._phases.push(s)
-        self._n += 1
         if self._n % self.score_every == 0 and len(self._symbols) >= self.scorer.min_symbols:
             self._score = self.scorer.score_features(self._phases.profile())
 
     def _annotation(self, t_ns: int, score: float, outcome: str | None = None, final: bool = False) -> Annotation:
-        states = self.tracker.states_
-        alpha = self._alpha if self._alpha is not None else self.tracker.start_
-        return Annotation(
-            t_ns=int(t_ns),
-            behavior=states[int(np.argmax(alpha))],
-            behavior_scores={b: float(p) for b, p in zip(states, alpha, strict=True)},
-            outcome=outcome or ("failure" if score >= self.scorer.threshold else "success"),
-            outcome_score=float(score),
-            final=final,
-        )
+        behavior, scores = "", {}
+        if self.tracker is not None:
+            states = self.tracker.states_
+            alpha = self._alpha if self._alpha is not None else self.tracker.start_
+            behavior = states[int(np.argmax(alpha))]
+            scores = {b: float(p) for b, p in zip(states, alpha, strict=True)}
+        if self.scorer is None:
+            outcome, score = "", 0.0
+        elif outcome is None:
+            outcome = "failure" if score >= self.scorer.threshold else "success"
+        return Annotation(int(t_ns), behavior, scores, outcome, float(score), final)
 
     def final(self, t_ns: int | None = None) -> Annotation | None:
         """The run's outcome from the whole-run model, at ``t_ns`` (default: the last symbol's
@@ -379,8 +438,8 @@ class RollingClassifier:
         if t is None:
             return None
         g = np.asarray(self._symbols)
-        if g.size == 0:
-            return self._annotation(t, 0.0, "success", final=True)
+        if self.outcome_model is None or g.size == 0:
+            return self._annotation(t, 0.0, "success" if self.scorer is not None else "", final=True)
         X = pad_grammars([g])
         pred = str(self.outcome_model.predict(X)[0])
         z = float(self.outcome_model.decision_function(X)[0])

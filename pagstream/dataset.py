@@ -1,8 +1,5 @@
-"""Labelled grammar samples for the three tasks: behavior (per segment), outcome and failure kind (per run).
-
-Data sets follow the paper's names by the runs' ``source``: C real successes, B simulated
-failures, F real failures, and their unions (BC, CF, BCF).
-"""
+"""Labelled grammar samples for the three learning tasks: behavior (per segment), outcome and
+failure kind (per run). A run's ``source`` (any string) names the data set it belongs to."""
 
 from __future__ import annotations
 
@@ -16,9 +13,8 @@ from .encoders import Grammar
 from .errors import InputError
 from .run import Run, segment_grammar
 
-__all__ = ["SETS", "TASKS", "Sample", "LabelledRun", "task_samples", "feature_matrix", "select_sets", "dedupe_runs"]
+__all__ = ["TASKS", "Sample", "LabelledRun", "task_samples", "feature_matrix", "dedupe_runs"]
 
-SETS = {"C": "real_success", "B": "sim_failure", "F": "real_failure"}
 TASKS = ("behavior", "outcome", "kind")
 
 
@@ -53,12 +49,6 @@ def dedupe_runs(runs: Iterable[LabelledRun]) -> list[LabelledRun]:
             seen.add(h)
             out.append(r)
     return out
-
-
-def select_sets(runs: Sequence[LabelledRun], name: str) -> list[LabelledRun]:
-    """The runs of data set ``name`` (any combination of the letters C, B, F)."""
-    sources = {SETS[c] for c in name}
-    return [r for r in runs if r.run.source in sources]
 
 
 def task_samples(runs: Sequence[LabelledRun], task: str) -> list[Sample]:

@@ -296,19 +296,39 @@ class EditDistanceClassifier(ClassifierMixin, BaseEstimator):
     extra_weight : float
         Weight of the extras in the distance: the mean absolute difference of the extras, each
         standardised on the training set, times ``extra_weight``, is added to the edit distance.
+    max_length : int or None
+        Longest grammar compared; longer ones are resampled by arc length to this many symbols, so
+        training and prediction cost stay bounded whatever the run length (None: no bound).
     """
 
-    def __init__(self, n_neighbors: int = 1, normalize: bool = True, n_extra: int = 0, extra_weight: float = 0.0):
+    def __init__(
+        self,
+        n_neighbors: int = 1,
+        normalize: bool = True,
+        n_extra: int = 0,
+        extra_weight: float = 0.0,
+        max_length: int | None = 256,
+    ):
         self.n_neighbors = n_neighbors
         self.normalize = normalize
         self.n_extra = n_extra
         self.extra_weight = extra_weight
+        self.max_length = max_length
+
+    def _seq(self, row: np.ndarray) -> np.ndarray:
+        """A row's grammar, resampled by arc length to at most ``max_length`` symbols (each symbol
+        is one unit step, so even picks keep the shape): the distance costs at most max_length^2."""
+        s = unpad(row)
+        m = self.max_length
+        if m is None or s.size <= m:
+            return s
+        return s[((np.arange(m) + 0.5) * s.size / m).astype(np.int64)]
 
     def fit(self, X, y):
         X, y = validate_data(self, X, y)
         check_classification_targets(y)
         self.classes_, self._y = np.unique(y, return_inverse=True)
-        self._refs = [unpad(r) for r in X[:, self.n_extra :]]
+        self._refs = [self._seq(r) for r in X[:, self.n_extra :]]
         ex = X[:, : self.n_extra]
         self._ex_mean = ex.mean(axis=0) if self.n_extra else np.zeros(0)
         self._ex_scale = np.where(ex.std(axis=0) > 0, ex.std(axis=0), 1.0) if self.n_extra else np.zeros(0)
@@ -318,7 +338,7 @@ class EditDistanceClassifier(ClassifierMixin, BaseEstimator):
     def _votes(self, X) -> np.ndarray:
         check_is_fitted(self)
         X = _grammar_rows(X, self.n_extra)
-        d = edit_distances([unpad(r) for r in X[:, self.n_extra :]], self._refs, self.normalize)
+        d = edit_distances([self._seq(r) for r in X[:, self.n_extra :]], self._refs, self.normalize)
         if self.n_extra and self.extra_weight:
             ex = (X[:, : self.n_extra] - self._ex_mean) / self._ex_scale
             d = d + self.extra_weight * np.abs(ex[:, None, :] - self._ex[None, :, :]).mean(axis=2)

@@ -4,11 +4,14 @@ topics, zenoh sessions and Rerun outputs. Only argparse here: the adapters read 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from typing import NamedTuple
 
 from .encoders import DEFAULT_STEP
+from .task import DEFAULT_MAX_SPEED
 
-__all__ = ["recordings", "encoder", "models", "ros", "zenoh", "rerun", "deprecated", "encoding"]
+__all__ = ["recordings", "encoder", "models", "ros", "zenoh", "rerun", "deprecated", "encoding", "Encoding"]
 
 
 def recordings(p: argparse.ArgumentParser, *, required: bool = True) -> None:
@@ -21,29 +24,50 @@ def recordings(p: argparse.ArgumentParser, *, required: bool = True) -> None:
     )
 
 
-def encoder(p: argparse.ArgumentParser, *, policy: bool = True) -> None:
-    """``--encoder``, ``--base``, ``--step``: the encoding (a model's own encoding wins over them)."""
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a positive number, not {text!r}")
+    return v
+
+
+def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool = False) -> None:
+    """``--encoder``, ``--base``, ``--step``, ``--max-speed``: the encoding. A model's own step and
+    jump threshold are used unless ``--step``/``--max-speed`` are given; training chooses them
+    from the recordings."""
     if policy:
         p.add_argument("--encoder", choices=["aff", "ff"], default="aff", help="frame policy (default: aff)")
     p.add_argument("--base", type=int, choices=[7, 19, 91], default=19, help="DCC alphabet size (default: 19)")
+    where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_STEP:g} = 1 mm"
+    p.add_argument("--step", type=_positive, metavar="M", help=f"unit step of arc length in metres (default: {where})")
+    where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_MAX_SPEED:g} m/s"
     p.add_argument(
-        "--step",
-        type=float,
-        default=DEFAULT_STEP,
-        metavar="M",
-        help=f"unit step of arc length in metres (default: {DEFAULT_STEP:g} = 1 mm)",
+        "--max-speed",
+        type=_positive,
+        metavar="M/S",
+        help=f"a sample moving faster than this from the one before is a jump, bridged (default: {where})",
     )
 
 
 def models(p: argparse.ArgumentParser, *, bundled_by_default: bool) -> None:
-    """``--model [M ...]``: model files or folders; no value means the bundled models."""
+    """``--model [M ...]``: model files or folders; no value means the bundled models. ``--strict``
+    turns a model that does not fit the recordings into an error."""
     default = "the bundled models" if bundled_by_default else "no classifier"
     p.add_argument(
         "--model",
         nargs="*",
         metavar="MODEL",
         help=f"model files (.pagmodel) or folders of them; no value: the bundled models (default: {default}); "
-        "the models' encoder, base and step are used",
+        "the models' encoder, base, step and jump threshold are used",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse (exit 2) models that do not fit the recordings (unknown behaviors, another scale or rate) "
+        "instead of warning",
     )
 
 
@@ -109,9 +133,27 @@ def deprecated(p: argparse.ArgumentParser, flag: str, spec: str, *, takes_value:
     )
 
 
-def encoding(args: argparse.Namespace, loaded: dict | None) -> tuple[str, int, float]:
-    """``(encoder, base, step)``: the models' own encoding when models are loaded, else the options'."""
+class Encoding(NamedTuple):
+    """How to encode: encoder name, DCC base, unit step (m), jump threshold (m/s)."""
+
+    encoder: str
+    base: int
+    step: float
+    max_speed: float
+
+
+def encoding(args: argparse.Namespace | None, loaded: dict | None) -> Encoding:
+    """The models' own encoding when models are loaded, else the options' (defaults: 1 mm, 2 m/s);
+    ``--step`` and ``--max-speed`` override either."""
+    step = getattr(args, "step", None)
+    speed = getattr(args, "max_speed", None)
     if loaded:
         m = next(iter(loaded.values()))
-        return m.encoder.lower(), m.base, m.step
-    return getattr(args, "encoder", "aff"), args.base, args.step
+        task = m.robot_task
+        return Encoding(
+            m.encoder.lower(),
+            m.base,
+            step or m.step,
+            speed or (task.max_speed if task is not None else DEFAULT_MAX_SPEED),
+        )
+    return Encoding(getattr(args, "encoder", "aff"), args.base, step or DEFAULT_STEP, speed or DEFAULT_MAX_SPEED)

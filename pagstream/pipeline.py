@@ -71,6 +71,8 @@ class RobotPipeline:
         Unit step of arc length, metres.
     max_jump : float
         A sample further than this from the previous one (metres) is a change of reference, bridged.
+    max_speed : float or None
+        The same as a speed (m/s), applied with the time between samples.
     classifier : RollingClassifier or None
         Annotates after every symbol when given.
     max_gap_s, max_ahead_s : float
@@ -84,6 +86,7 @@ class RobotPipeline:
         step: float = DEFAULT_STEP,
         *,
         max_jump: float = DEFAULT_MAX_JUMP,
+        max_speed: float | None = None,
         classifier: RollingClassifier | None = None,
         max_gap_s: float = 60.0,
         max_ahead_s: float = 3600.0,
@@ -92,6 +95,7 @@ class RobotPipeline:
         self.base = base
         self.step = step
         self.max_jump = max_jump
+        self.max_speed = max_speed
         self.classifier = classifier
         self.max_gap_s = max_gap_s
         self.max_ahead_s = max_ahead_s

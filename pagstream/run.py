@@ -50,9 +50,15 @@ class Run:
         return float(self.t[-1] - self.t[0]) / 1e9 if self.t.size else 0.0
 
     def encode(
-        self, encoder: str = "aff", base: int = 19, step: float = DEFAULT_STEP, max_jump: float = DEFAULT_MAX_JUMP
+        self,
+        encoder: str = "aff",
+        base: int = 19,
+        step: float = DEFAULT_STEP,
+        max_jump: float = DEFAULT_MAX_JUMP,
+        max_speed: float | None = None,
     ) -> Grammar:
-        """The grammar of the whole run, with symbol times in ns."""
+        """The grammar of the whole run, with symbol times in ns (``max_speed``: the jump threshold
+        in m/s, applied with the time between samples)."""
         return encode(self.xyz, encoder, base, step, t=self.t, max_jump=max_jump)
 
 

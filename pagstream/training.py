@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from sklearn.dummy import DummyClassifier
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.linear_model import LogisticRegression
 from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold
@@ -21,6 +22,7 @@ from .dataset import TASKS, LabelledRun, feature_matrix, task_samples
 from .errors import InputError
 from .features import PhaseHistogram, pad_grammars
 from .run import behavior_at
+from .task import Task
 
 __all__ = [
     "TaskModel",
@@ -29,7 +31,6 @@ __all__ = [
     "data_hash",
     "prefix_scores",
     "cv_splitter",
-    "behavior_order",
     "GRIDS",
 ]
 
@@ -37,6 +38,11 @@ GRIDS: dict[str, dict[str, list]] = {
     "behavior": {"extra_weight": [0.0, 0.1, 0.3, 1.0, 3.0]},
     "outcome": {"svc__C": [0.01, 0.1, 1.0]},
     "kind": {"svc__C": [0.1, 1.0, 10.0]},
+}
+_needs = {
+    "behavior": "needs /pag/<robot>/transition messages",
+    "outcome": "needs each run's outcome: a /pag/<robot>/outcome message or pag.run metadata",
+    "kind": "needs failed runs with a kind",
 }
 PREFIX_FRACTIONS = tuple(np.linspace(0.1, 1.0, 10).round(2))
 SCORE_EVERY = 4
@@ -58,6 +64,7 @@ class TaskModel:
     scorer: OutcomeScorer | None = None  # outcome: the online prefix scorer
     n_samples: int = 0
     data_sha256: str = ""
+    robot_task: Task | None = None  # the task the model was trained on: behaviors, scale, rate
 
 
 def data_hash(runs: Sequence[LabelledRun]) -> str:
@@ -98,19 +105,6 @@ def inner_cv(y: np.ndarray, folds: int = 3):
     return cv_splitter(y, folds, shrink=True)
 
 
-def behavior_order(runs: Sequence[LabelledRun]) -> list[str]:
-    """The task's behaviors in the order they first appear in the runs' transitions (mean rank)."""
-    ranks: dict[str, list[int]] = {}
-    for lr in runs:
-        seen: list[str] = []
-        for _, b in lr.run.transitions:
-            if b not in seen:
-                seen.append(b)
-        for i, b in enumerate(seen):
-            ranks.setdefault(b, []).append(i)
-    return sorted(ranks, key=lambda b: (float(np.mean(ranks[b])), b))
-
-
 def prefix_scores(
     model, symbols: np.ndarray, every: int = SCORE_EVERY, min_symbols: int = 20
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -142,20 +136,34 @@ def _fit_prefix_scorer(runs: Sequence[LabelledRun], base: int) -> OutcomeScorer:
 
 
 def fit_task(
-    runs: Sequence[LabelledRun], task: str, *, encoder: str, base: int, step: float, tune: bool = True
+    runs: Sequence[LabelledRun],
+    task: str,
+    *,
+    encoder: str,
+    base: int,
+    step: float,
+    max_speed: float | None = None,
+    tune: bool = True,
 ) -> TaskModel:
-    """Fit the model of ``task`` on ``runs``; hyper-parameters by cross-validation on these runs only."""
+    """Fit the model of ``task`` on ``runs`` (encoded with ``step`` metres; ``max_speed`` m/s is the
+    jump threshold, chosen from the runs when None); hyper-parameters by cross-validation on these
+    runs only."""
     if task not in TASKS:
         raise InputError(f"task must be one of {', '.join(TASKS)}, not {task!r}")
     samples = task_samples(runs, task)
+    if not samples:
+        raise InputError(f"task {task}: the training runs have no {task} labels ({_needs[task]})")
     extras = task == "behavior"
     X, y, _ = feature_matrix(samples, extras=extras)
-    if len(set(y.tolist())) < 2:
-        raise InputError(f"task {task}: the training runs have only one class ({', '.join(sorted(set(y)))})")
+    classes = set(y.tolist())
+    if len(classes) < 2 and task != "behavior":
+        raise InputError(f"task {task}: the training runs have only one class ({', '.join(sorted(classes))})")
     est = {"behavior": make_behavior_model, "outcome": make_outcome_model, "kind": make_kind_model}[task]
     est = est() if task == "behavior" else est(base)
+    if len(classes) < 2:  # a one-behavior task: every segment is that behavior
+        est = DummyClassifier(strategy="most_frequent")
     params: dict[str, Any] = {}
-    if tune and int(min(np.unique(y, return_counts=True)[1])) >= 2:
+    if tune and len(classes) > 1 and int(min(np.unique(y, return_counts=True)[1])) >= 2:
         search = GridSearchCV(est, GRIDS[task], cv=inner_cv(y), scoring="balanced_accuracy").fit(X, y)
         est, params = search.best_estimator_, dict(search.best_params_)
     else:
@@ -171,12 +179,13 @@ def fit_task(
         params=params,
         n_samples=len(y),
         data_sha256=data_hash(runs),
+        robot_task=Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed),
     )
     if task == "behavior":
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
-        seqs = [(lr.grammar.symbol, lr.grammar.time / 1e9) for lr in with_t]
+        seqs = [(lr.grammar.symbol, lr.grammar.time) for lr in with_t]
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
-        model.tracker = BehaviorTracker(base=base).fit(seqs, labels, behavior_order(with_t))
+        model.tracker = BehaviorTracker(base=base).fit(seqs, labels)
     elif task == "outcome":
         model.scorer = _fit_prefix_scorer(runs, base)
     return model

@@ -3,11 +3,12 @@
 Found through this package, so an installed wheel works from any folder.
 """
 
+from importlib.resources import files
 from pathlib import Path
 
 __all__ = ["FOLDER", "MODELS"]
 
-FOLDER = Path(__file__).resolve().parent
+FOLDER = Path(str(files(__name__)))
 """The bundled ``*.mcap`` recordings."""
 MODELS = FOLDER / "models"
 """The default ``*.pagmodel`` files (behavior, outcome, kind)."""

@@ -12,11 +12,11 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer
 
 from pagstream import ModelError
-from pagstream.analyzers.evaluate import load_labelled
+from pagstream.analyzers.evaluate import data_sets, load_labelled
 from pagstream.analyzers.model_files import DEFAULT_MODELS, load_model, load_models, save_model
 from pagstream.classifiers import RollingClassifier
 from pagstream.cli import main
-from pagstream.dataset import feature_matrix, select_sets, task_samples
+from pagstream.dataset import feature_matrix, task_samples
 from pagstream.features import pad_grammars
 from pagstream.training import fit_task
 
@@ -138,14 +138,14 @@ def test_rolling_outcome_score_equals_the_prefix_model_on_every_scored_prefix(ru
 
 
 def test_model_trained_on_sim_failures_and_real_successes_does_not_call_every_long_run_a_success(runs):
-    model = fit_task(select_sets(runs, "BC"), "outcome", encoder="AFF", base=19, step=0.001)
-    real_failures = task_samples(select_sets(runs, "F"), "outcome")
+    model = fit_task(data_sets(runs, "behavior")["BC"], "outcome", encoder="AFF", base=19, step=0.001)
+    real_failures = task_samples(data_sets(runs, "behavior")["F"], "outcome")
     assert len(real_failures) == 6 and min(s.duration_s for s in real_failures) >= 10 - 1e-9
     X, _, _ = feature_matrix(real_failures)
     flagged = int((model.estimator.predict(X) == "failure").sum())
     assert flagged >= 4, f"only {flagged} of 6 real (long) failures flagged"
     # and it is not a length rule: a success is still a success
-    Xc, _, _ = feature_matrix(task_samples(select_sets(runs, "C"), "outcome"))
+    Xc, _, _ = feature_matrix(task_samples(data_sets(runs, "behavior")["C"], "outcome"))
     assert (model.estimator.predict(Xc) == "success").mean() >= 0.9
 
 
@@ -159,7 +159,7 @@ def test_evaluate_model_and_online_on_the_bundled_models(bundled, capsys):
     on = res["online"]
     assert on["runs"] == len(bundled)
     assert on["final_outcome_accuracy"] == pytest.approx(res["models"]["outcome"]["accuracy"])
-    assert 0.5 < on["frame_accuracy_real"] <= 1 and 0 <= on["false_alarm_rate"] <= 1
+    assert 0.5 < on["frame_accuracy_by_source"]["real_success"] <= 1 and 0 <= on["false_alarm_rate"] <= 1
     assert on["transitions_detected"] > 0
 
 

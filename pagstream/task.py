@@ -1,0 +1,195 @@
+"""A robot task as data: its behaviors, how they follow each other, its motion scale and sample rate.
+
+Everything here is learned from the training recordings and stored in the model file, so pagstream
+assumes nothing about a robot or a task: any behavior names (as they appear in the transitions),
+any number of them, repeats and cycles; the unit step and the jump threshold follow the data's
+scale and rate. ``Task.mismatches`` says when recordings do not fit what a model was trained on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import ModelError
+from .run import Run, behavior_at
+
+__all__ = ["Task", "choose_step", "choose_max_speed", "nice_step", "TARGET_SYMBOLS_PER_SEGMENT", "DEFAULT_MAX_SPEED"]
+
+TARGET_SYMBOLS_PER_SEGMENT = 30
+"""The unit step chosen from data gives about this many symbols to the median behavior segment
+(HIRO: median segment path 30 mm, so 1 mm)."""
+DEFAULT_MAX_SPEED = 2.0
+"""Jump threshold, m/s, when nothing better is known (2 m/s: beyond what an arm does in contact
+tasks; at HIRO's 200 Hz, 10 mm per sample)."""
+
+
+def nice_step(x: float) -> float:
+    """``x`` rounded (in log scale) to the nearest 1, 2 or 5 times a power of ten (metres): steps
+    people can read."""
+    if not (x > 0 and math.isfinite(x)):
+        raise ModelError(f"cannot choose a unit step from a path of {x!r} m")
+    e = math.floor(math.log10(x))
+    cands = [m * 10.0 ** (e + k) for k in (0, 1) for m in (1, 2, 5)]
+    return float(min(cands, key=lambda c: abs(math.log(c / x))))
+
+
+def _steps(run: Run) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample displacement (m) and time step (s) of a run's finite, time-ordered samples."""
+    ok = np.isfinite(run.xyz).all(axis=1)
+    t, xyz = run.t[ok], run.xyz[ok]
+    if t.size < 2:
+        return np.zeros(0), np.zeros(0)
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, xyz = t[keep], xyz[keep]
+    return np.linalg.norm(np.diff(xyz, axis=0), axis=1), np.diff(t) / 1e9
+
+
+def choose_max_speed(runs: Sequence[Run]) -> float:
+    """A jump threshold (m/s) well above the fastest motion in the runs: ten times the 99.9th
+    percentile of per-sample speeds (a logger's one-sample jumps lie beyond it), never below
+    ``DEFAULT_MAX_SPEED``."""
+    speeds = [d / dt for r in runs for d, dt in [_steps(r)] if d.size]
+    if not speeds:
+        return DEFAULT_MAX_SPEED
+    v = float(np.quantile(np.concatenate(speeds), 0.999))
+    return max(DEFAULT_MAX_SPEED, 10.0 * v)
+
+
+def _segment_paths(runs: Sequence[Run], max_speed: float) -> list[float]:
+    """Path length (m) of every behavior segment (every run, when runs have no transitions),
+    jumps beyond ``max_speed`` left out."""
+    out = []
+    for r in runs:
+        d, dt = _steps(r)
+        if not d.size:
+            continue
+        d = np.where(d > max_speed * dt, 0.0, d)
+        if not r.transitions:
+            out.append(float(d.sum()))
+            continue
+        ok = np.isfinite(r.xyz).all(axis=1)
+        t = r.t[ok]
+        t = t[np.concatenate([[True], np.diff(t) > 0])]
+        labels = behavior_at(t[1:], r.transitions)
+        starts = np.flatnonzero(np.concatenate([[True], labels[1:] != labels[:-1]]))
+        for a, b in zip(starts, [*starts[1:], labels.size], strict=True):
+            if labels[a]:
+                out.append(float(d[a:b].sum()))
+    return [p for p in out if p > 0]
+
+
+def choose_step(runs: Sequence[Run], max_speed: float | None = None) -> float:
+    """A unit step (m) giving the median behavior segment about ``TARGET_SYMBOLS_PER_SEGMENT``
+    symbols, rounded to 1/2/5 x 10^k."""
+    paths = _segment_paths(runs, max_speed or choose_max_speed(runs))
+    if not paths:
+        raise ModelError("cannot choose a unit step: the runs do not move")
+    return nice_step(float(np.median(paths)) / TARGET_SYMBOLS_PER_SEGMENT)
+
+
+@dataclass
+class Task:
+    """What a model knows about the task it was trained on.
+
+    Attributes
+    ----------
+    behaviors : list of str
+        Names as they appear in the transitions, in the order they first appear.
+    step : float
+        Unit step, metres.
+    max_speed : float
+        Jump threshold, m/s.
+    sample_dt_s : float
+        Median time between samples, seconds.
+    path_m : (float, float)
+        5th and 95th percentiles of a run's path length, metres.
+    follows : dict
+        ``{behavior: {next behavior: count}}``, from the transitions of the training runs.
+    """
+
+    behaviors: list[str]
+    step: float
+    max_speed: float
+    sample_dt_s: float = 0.0
+    path_m: tuple[float, float] = (0.0, 0.0)
+    follows: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    @classmethod
+    def from_runs(cls, runs: Sequence[Run], *, step: float | None = None, max_speed: float | None = None) -> Task:
+        """The task of these runs; ``step`` and ``max_speed`` are chosen from them unless given."""
+        max_speed = max_speed or choose_max_speed(runs)
+        step = step or choose_step(runs, max_speed)
+        names: list[str] = []
+        follows: dict[str, dict[str, int]] = {}
+        for r in runs:
+            seq = [b for _, b in r.transitions]
+            for b in seq:
+                if b not in names:
+                    names.append(b)
+            for a, b in zip(seq, seq[1:], strict=False):
+                follows.setdefault(a, {})[b] = follows.setdefault(a, {}).get(b, 0) + 1
+        dts = [dt for r in runs for _, dt in [_steps(r)] if dt.size]
+        paths = [float(np.where(d > max_speed * dt, 0, d).sum()) for r in runs for d, dt in [_steps(r)]]
+        return cls(
+            behaviors=names,
+            step=float(step),
+            max_speed=float(max_speed),
+            sample_dt_s=float(np.median(np.concatenate(dts))) if dts else 0.0,
+            path_m=(float(np.quantile(paths, 0.05)), float(np.quantile(paths, 0.95))) if paths else (0.0, 0.0),
+            follows=follows,
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: Any, where: str = "model") -> Task:
+        """From ``to_json``'s output; ModelError naming ``where`` and the field when malformed."""
+        if type(d) is not dict:
+            raise ModelError(f"{where}: robot_task must be an object")
+        try:
+            behaviors = d["behaviors"]
+            if type(behaviors) is not list or not all(type(b) is str for b in behaviors):
+                raise TypeError("behaviors")
+            follows = d.get("follows", {})
+            if type(follows) is not dict or not all(
+                type(v) is dict and all(type(n) is int for n in v.values()) for v in follows.values()
+            ):
+                raise TypeError("follows")
+            path = tuple(float(x) for x in d.get("path_m", (0.0, 0.0)))
+            task = cls(behaviors, float(d["step"]), float(d["max_speed"]), float(d.get("sample_dt_s", 0.0)),
+                       path, follows)  # fmt: skip
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"{where}: robot_task field {err} is missing or malformed") from None
+        if not (task.step > 0 and task.max_speed > 0 and len(task.path_m) == 2):
+            raise ModelError(f"{where}: robot_task step and max_speed must be positive")
+        return task
+
+    def mismatches(self, runs: Sequence[Run]) -> list[str]:
+        """Why these runs do not fit the task (empty when they do): behavior names never seen,
+        a sample rate or a motion scale far (more than 5x) outside the training runs'."""
+        out = []
+        seen = sorted({b for r in runs for _, b in r.transitions} - set(self.behaviors))
+        if seen and self.behaviors:
+            out.append(
+                f"behaviors {', '.join(seen)} were never seen in training (the model knows {', '.join(self.behaviors)})"
+            )
+        dts = [dt for r in runs for _, dt in [_steps(r)] if dt.size]
+        if dts and self.sample_dt_s > 0:
+            dt = float(np.median(np.concatenate(dts)))
+            if not self.sample_dt_s / 5 <= dt <= self.sample_dt_s * 5:
+                out.append(
+                    f"samples come every {dt * 1e3:.3g} ms; the model was trained on {self.sample_dt_s * 1e3:.3g} ms"
+                )
+        paths = [float(np.where(d > self.max_speed * dt, 0, d).sum()) for r in runs for d, dt in [_steps(r)]]
+        lo, hi = self.path_m
+        if paths and hi > 0:
+            p = float(np.median(paths))
+            if not lo / 5 <= p <= hi * 5:
+                out.append(f"runs travel {p:.3g} m; the model was trained on runs of {lo:.3g}-{hi:.3g} m")
+        return out
