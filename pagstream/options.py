@@ -75,10 +75,23 @@ def ros(p: argparse.ArgumentParser) -> None:
     """Which topics of a ROS bag hold the poses and the transitions."""
     g = p.add_argument_group("ROS bags (read directly)")
     g.add_argument(
-        "--pose-topic", metavar="T", help="PoseStamped, TransformStamped or TFMessage topic (default: the only one)"
+        "--pose-topic",
+        metavar="T",
+        help="PoseStamped, PoseWithCovarianceStamped, Odometry, TransformStamped or TFMessage topic, with or "
+        "without its leading slash (default: the only one; with --frame, the only TF topic)",
     )
-    g.add_argument("--frame", metavar="F", help="child frame to follow on a TF topic")
-    g.add_argument("--transition-topic", metavar="T", help="std_msgs/msg/String topic: the behavior that starts")
+    g.add_argument("--frame", metavar="F", help="child frame to follow on a TF topic (the tool frame of a chain)")
+    g.add_argument(
+        "--base-frame",
+        metavar="B",
+        help="follow the TF chain from B to --frame through the TF topic and /tf_static: one pose at every stamp "
+        "of a moving link, with the latest transform of every other link",
+    )
+    g.add_argument(
+        "--transition-topic",
+        metavar="T",
+        help="std_msgs/msg/String topic: the behavior that starts (log times moved onto the poses' header clock)",
+    )
 
 
 def zenoh(p: argparse.ArgumentParser) -> None:

@@ -59,22 +59,58 @@ def import_hiro(a: argparse.Namespace) -> int:
 
 
 def import_ros(a: argparse.Namespace) -> int:
-    from .mcap_io import write_run
+    """Each bag to ``OUT_DIR/<bag name>.mcap``. An output that exists is refused unless ``--force``;
+    two bags that would write the same file, or an output that is one of the bags, always are."""
+    from pagstream.errors import UsageError
+
     from .ros import RosOptions, ros_run
 
+    opts = RosOptions.from_args(a)
+    if opts.kind and opts.outcome == "success":
+        raise UsageError(f"--kind {opts.kind} names how a run failed; it goes with --outcome failure (or no --outcome)")
     out = output_folder(a.output)
+    inputs = {Path(b).resolve(): b for b in a.bags}
+    written: dict[Path, str] = {}
     errors = 0
     for bag in a.bags:
         try:
-            run = ros_run(bag, RosOptions.from_args(a))
+            run = ros_run(bag, opts)
+            dest = out / f"{run.run_id}.mcap"
+            _write_imported(run, dest, bag, inputs, written, force=a.force)
         except PagstreamError as err:
             print(f"pagstream: error: {err}", file=sys.stderr)
             errors += 1
             continue
-        dest = out / f"{run.run_id}.mcap"
-        write_run(run, dest)
         print(f"{bag} -> {dest}: {run.t.size} poses, {len(run.transitions)} transitions, robot {run.robot}")
     return 2 if errors else 0
+
+
+def _write_imported(run, dest: Path, bag: str, inputs: dict, written: dict, *, force: bool) -> None:
+    from .mcap_io import write_run
+
+    key = dest.resolve()
+    if key in inputs:
+        raise OutputError(f"{dest}: is the bag {inputs[key]} itself; give another -o folder")
+    if key in written:
+        raise OutputError(
+            f"{dest}: {written[key]} was just imported to this file and {bag} has the same name; "
+            "import them into different -o folders"
+        )
+    try:
+        f = open(dest, "wb" if force else "xb")  # "xb": never replaces a file, even one made meanwhile
+    except FileExistsError:
+        raise OutputError(f"{dest}: exists already; give --force to overwrite it") from None
+    except OSError as err:
+        raise OutputError(f"{dest}: cannot write ({err.strerror or err})") from None
+    try:
+        with f:
+            write_run(run, f)
+    except BaseException as err:
+        dest.unlink(missing_ok=True)  # no half-written recording left behind
+        if isinstance(err, OSError):
+            raise OutputError(f"{dest}: cannot write ({err.strerror or err})") from None
+        raise
+    written[key] = bag
 
 
 def _import_parser(sub, name: str, summary: str) -> None:
@@ -103,16 +139,32 @@ def _import_parser(sub, name: str, summary: str) -> None:
         r = isub.add_parser(
             kind,
             help=what,
-            description=f"Convert {what} to pagstream recordings: poses from a PoseStamped, TransformStamped or "
-            "TFMessage topic (--frame picks the child frame), behavior transitions from a std_msgs/msg/String "
-            "topic. An unknown type or a missing topic is an error that lists the bag's topics.",
+            description=f"Convert {what} to pagstream recordings, one OUT_DIR/<bag name>.mcap per bag: poses "
+            "from a PoseStamped, PoseWithCovarianceStamped, Odometry, TransformStamped or TFMessage topic "
+            "(--frame picks the child frame; with --base-frame the TF chain from base to frame is followed through "
+            "/tf and /tf_static), behavior transitions from a std_msgs/msg/String topic, their log times moved "
+            "onto the poses' header clock. ROS 2 SQLite bags (.db3 or their folder) and rosbag2 folders are read "
+            "too. An unknown type, a missing or empty topic or a missing frame is an error that lists what the bag "
+            "has. An output file that exists is refused unless --force.",
             epilog=f"Example: pagstream import {kind} run.{ext} --pose-topic /ee_pose --transition-topic /behavior "
             "-o out/",
         )
-        r.add_argument("bags", nargs="+", metavar=f"BAG.{ext}")
+        r.add_argument("bags", nargs="+", metavar=f"BAG.{ext}", help="bags (ROS 2: .mcap, .db3 or a rosbag2 folder)")
         r.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
         r.add_argument("--robot", dest="ros_robot", metavar="NAME", help="robot name (default: the bag's file name)")
         r.add_argument("--outcome", choices=["success", "failure"], help="ground truth of the run, when known")
+        r.add_argument(
+            "--kind",
+            dest="ros_kind",
+            metavar="LABEL",
+            help="ground-truth failure kind of the run (any label; implies --outcome failure)",
+        )
+        r.add_argument(
+            "--force",
+            action="store_true",
+            help="overwrite output files that exist (two bags of one import that map to the same file are still "
+            "refused)",
+        )
         options.ros(r)
         r.set_defaults(run=import_ros)
 

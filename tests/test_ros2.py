@@ -147,8 +147,9 @@ def test_ros2_bag_gives_the_same_grammar_through_import_analyze_and_review(tmp_p
 def test_tf_topic_follows_the_child_frame(tmp_path):
     bag = tmp_path / "tf.mcap"
     run = write_bag(bag, kind="tf")
-    assert main(["import", "ros2", str(bag), "--pose-topic", "/tf", "--frame", "tool0", "-o", str(tmp_path)]) == 0
-    got = read_run(tmp_path / "tf.mcap")
+    out = tmp_path / "out"  # not the bag's own folder: the output would be the bag itself (refused)
+    assert main(["import", "ros2", str(bag), "--pose-topic", "/tf", "--frame", "tool0", "-o", str(out)]) == 0
+    got = read_run(out / "tf.mcap")
     assert (got.xyz == run.xyz).all(), "tool0, not base (shifted by 1 m)"
 
 
