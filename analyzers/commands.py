@@ -73,7 +73,8 @@ def demo(a: argparse.Namespace) -> int:
     accs = [x for x in rep.frame_accuracy if x is not None]
     print(
         f"outcome right on {right}/{len(rep.runs)} runs; frame-wise behavior accuracy {np.mean(accs):.1%} "
-        "(the bundled model was trained on these runs: see pagstream evaluate for held-out figures)"
+        "(the bundled models were trained on all HIRO dev trials, these included: see pagstream evaluate "
+        "for held-out figures)"
     )
     print(f"wrote {a.output} (every run as robots/<run>, plus the codemap); open it with: rerun {a.output}")
     return 0

@@ -290,7 +290,26 @@ def evaluate_model(model: TaskModel, runs: Sequence[LabelledRun]) -> dict[str, A
             for src in sorted({s.source for s in samples})
             for m in [np.array([s.source == src for s in samples])]
         },
+        "baselines": _baselines(samples, y),
     }
+
+
+def _baselines(samples: Sequence, y: np.ndarray) -> dict[str, float | None]:
+    """What needs no grammar, on the same samples: the most frequent label's share (majority), and
+    a 1-nearest-neighbour on duration alone, cross-validated over runs (5 folds, runs kept whole)."""
+    from sklearn.model_selection import GroupKFold
+
+    _, counts = np.unique(y, return_counts=True)
+    out: dict[str, float | None] = {"majority": float(counts.max() / len(y)), "duration_only": None}
+    groups = np.array([s.group for s in samples])
+    k = min(5, len(set(groups.tolist())))
+    if k >= 2 and len(set(y.tolist())) > 1:
+        d = np.array([[s.duration_s] for s in samples])
+        pred = np.empty(len(y), dtype=object)
+        for tr, te in GroupKFold(k).split(d, y, groups):
+            pred[te] = KNeighborsClassifier(1).fit(d[tr], y[tr]).predict(d[te])
+        out["duration_only"] = float(accuracy_score(y, pred.astype(str)))
+    return out
 
 
 def _prior_behavior(rc: RollingClassifier) -> str:
@@ -412,4 +431,19 @@ def format_online(on: dict) -> str:
             + f"; threshold {on['threshold']:.3f}",
             f"  false alarms on successful runs: {pct(on['false_alarm_rate'])}",
         ]
+    return "\n".join(lines)
+
+
+def format_model_scores(task: str, res: dict[str, Any]) -> str:
+    """``evaluate_model``'s figures, its baselines and the confusion matrix as lines of text."""
+    b = res["baselines"]
+    dur = "n/a" if b["duration_only"] is None else f"{b['duration_only']:.1%}"
+    lines = [
+        f"{task}: {res['n']} samples, accuracy {res['accuracy']:.1%}, balanced accuracy {res['balanced_accuracy']:.1%};"
+        " by set " + ", ".join(f"{k or '?'} {v:.1%}" for k, v in res["by_source"].items()),
+        f"  baselines on the same samples: majority {b['majority']:.1%}, duration only {dur} (5-fold over runs)",
+        f"  confusion (rows true, columns predicted: {', '.join(res['labels'])}):",
+    ]
+    for lab, row in zip(res["labels"], res["confusion"], strict=True):
+        lines.append(f"    {lab:<10} {' '.join(f'{v:4d}' for v in row)}")
     return "\n".join(lines)

@@ -180,31 +180,78 @@ class BehaviorTracker(_LinearCache):
         Inverse regularisation of the window classifier (logistic regression).
     smoothing : float
         Probability mass of every transition never seen in training (relative to a row's counts).
+    features : {"auto", "compact", "full"}
+        Window features the classifier uses (see ``_columns``); ``auto`` chooses on the training runs.
     """
 
-    def __init__(self, base: int = 19, window: int = 12, C: float = 1.0, smoothing: float = 1e-4):
+    def __init__(
+        self, base: int = 19, window: int = 12, C: float = 1.0, smoothing: float = 1e-4, features: str = "auto"
+    ):
         self.base = base
         self.window = window
         self.C = C
         self.smoothing = smoothing
+        self.features = features
+
+    def _columns(self, name: str) -> np.ndarray:
+        """``WindowFeatures`` columns of a feature set: ``compact`` (the last ``window`` symbols'
+        frequencies, symbols and seconds so far) or ``full`` (all of them)."""
+        b = self.base
+        if name == "compact":
+            return np.r_[np.arange(b), [3 * b, 3 * b + 1]]
+        if name == "full":
+            return np.arange(3 * b + 2)
+        raise InputError(f"features must be 'auto', 'compact' or 'full', not {name!r}")
 
     def fit(self, sequences: Sequence[tuple[np.ndarray, np.ndarray]], labels: Sequence[np.ndarray]):
         """``sequences``: (symbols, their times in int ns) per run; ``labels``: the true behavior of
-        every symbol (``""`` before the first transition: not learned from)."""
+        every symbol (``""`` before the first transition: not learned from). With ``features="auto"``
+        the feature set is the one that tracks held-out training runs best (3 folds over runs): few
+        runs favour the compact set, many the full one."""
         pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True) if len(lab)]
-        feats = [window_features(s, t, self.base, self.window)[lab != ""] for (s, t), lab in pairs]
-        labels = [lab[lab != ""] for _, lab in pairs]  # before the first transition: unknown, not learned
-        if not any(len(lab) for lab in labels):
+        runs = [
+            (window_features(s, t, self.base, self.window)[lab != ""], lab[lab != ""]) for (s, t), lab in pairs
+        ]  # before the first transition: unknown, not learned from
+        runs = [(X, lab) for X, lab in runs if len(lab)]
+        if not runs:
             raise InputError("no run has both symbols and transitions to learn behaviors from")
-        labels = [lab for lab in labels if len(lab)]
         states: list[str] = []
-        for lab in labels:
+        for _, lab in runs:
             states += [b for b in dict.fromkeys(lab.tolist()) if b not in states]
-        self.states_ = states
-        y = np.concatenate(labels)
+        chosen = self.features
+        if chosen == "auto":
+            chosen = "full"
+            if len(states) > 1 and len(runs) >= 6:
+                scores = {name: self._held_out_accuracy(runs, states, name) for name in ("compact", "full")}
+                chosen = "compact" if scores["compact"] >= scores["full"] else "full"
+        self.features_ = chosen
+        self._fit_runs(runs, states, self._columns(chosen))
+        return self
+
+    def _held_out_accuracy(self, runs, states: list[str], name: str) -> float:
+        """Symbol-level accuracy of the filtered behavior on held-out runs (3 folds over runs)."""
+        hits = total = 0
+        for fold in range(3):
+            train = [r for i, r in enumerate(runs) if i % 3 != fold]
+            test = [r for i, r in enumerate(runs) if i % 3 == fold]
+            if not {b for _, lab in train for b in lab.tolist()} >= set(states):
+                continue
+            probe = BehaviorTracker(self.base, self.window, self.C, self.smoothing, name)
+            probe._fit_runs(train, states, probe._columns(name))
+            for X, lab in test:
+                post = probe.filter(probe.emissions(X))
+                hits += int((np.array(states)[post.argmax(axis=1)] == lab).sum())
+                total += lab.size
+        return hits / total if total else 0.0
+
+    def _fit_runs(self, runs, states: list[str], columns: np.ndarray) -> None:
+        """The window classifier on ``columns`` of the runs' features, and the learned HMM."""
+        self.states_ = list(states)
+        self.columns_ = columns
+        y = np.concatenate([lab for _, lab in runs])
         self.clf_ = None
         if len(states) > 1:
-            X = np.concatenate(feats)
+            X = np.concatenate([X[:, columns] for X, _ in runs])
             self.clf_ = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=5000)).fit(X, y)
             cls = list(self.clf_.classes_)
             self._cols = np.array([cls.index(b) for b in states])
@@ -214,7 +261,7 @@ class BehaviorTracker(_LinearCache):
         k = len(states)
         index = {b: i for i, b in enumerate(states)}
         counts, first = np.zeros((k, k)), np.zeros(k)
-        for lab in labels:
+        for _, lab in runs:
             idx = np.array([index[b] for b in lab.tolist()])
             first[idx[0]] += 1
             np.add.at(counts, (idx[:-1], idx[1:]), 1.0)
@@ -223,14 +270,13 @@ class BehaviorTracker(_LinearCache):
         self.transitions_ = A / A.sum(axis=1, keepdims=True)
         start = first + self.smoothing * max(first.sum(), 1.0)
         self.start_ = start / start.sum()
-        return self
 
     def emissions(self, feats: np.ndarray) -> np.ndarray:
         """Scaled likelihoods p(state | x) / p(state), shape (n, states)."""
         if self.clf_ is None:  # one behavior: nothing to tell apart
             return np.ones((feats.shape[0], 1))
         mean, scale, coef, intercept = self._linear(self.clf_)
-        z = ((feats - mean) / scale) @ coef.T + intercept
+        z = ((feats[:, self.columns_] - mean) / scale) @ coef.T + intercept
         if z.shape[1] == 1:  # two behaviors: a binary model's one logit is class 1's against class 0's
             z = np.concatenate([np.zeros_like(z), z], axis=1)
         z = np.exp(z - z.max(axis=1, keepdims=True))

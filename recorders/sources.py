@@ -21,14 +21,20 @@ from .ros import RosOptions, is_ros_bag, ros_run
 __all__ = ["recording_paths", "read_runs", "read_run", "input_messages"]
 
 
+RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
+
+
 def recording_paths(paths: Sequence[str | os.PathLike]) -> list[Path]:
-    """Recordings named directly or found in named folders (``*.mcap``), in name order."""
+    """Recordings named directly or found in named folders (``*.mcap``, ROS 1 ``*.bag``, ROS 2
+    ``*.db3``), in name order; a rosbag2 folder (with ``metadata.yaml``) is one recording."""
     out: list[Path] = []
     for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(p.glob("*.mcap"))
+        if p.is_dir() and (p / "metadata.yaml").is_file():
+            out.append(p)
+        elif p.is_dir():
+            found = sorted(f for f in p.iterdir() if f.suffix in RECORDING_SUFFIXES and f.is_file())
             if not found:
-                raise InputError(f"{p}: no .mcap recordings in this folder")
+                raise InputError(f"{p}: no recordings in this folder ({', '.join(RECORDING_SUFFIXES)})")
             out.extend(found)
         elif p.exists():
             out.append(p)
