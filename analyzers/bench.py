@@ -184,7 +184,7 @@ def bench_rolling(runs: list, quick: bool = False) -> dict[str, Any]:
     from .model_files import load_models
 
     models = load_models()
-    encoder, base, step = encoding(None, models)
+    encoder, base, step, speed = encoding(None, models)
     sub = runs[: 40 if quick else len(runs)]
     grammars = [r.encode(encoder, base, step) for r in sub]
     rc = RollingClassifier.from_models(models)
