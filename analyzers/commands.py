@@ -374,8 +374,11 @@ def _analyze_parser(sub, name: str, summary: str) -> None:
         help=summary,
         description="Per robot, a streaming encoder and the rolling classifier. Publishes pag/<robot>/grammar "
         "and pag/<robot>/annotation; a run closes when its outcome arrives or after --idle seconds of silence "
-        '(then a final annotation, "final": true). Bad messages are counted, logged once per robot and kind, '
-        "and skipped. Prints its counters as JSON at exit.",
+        '(then a final annotation, "final": true), and the robot\'s state is then dropped (its counters go to '
+        "the totals). Bad messages are counted, logged once per robot and kind, and skipped. Messages that "
+        "carry replay's sequence numbers are counted per robot (received, lost: gaps it can see). Once ready it "
+        "holds the liveliness token pag/@analyzers/<zid> and answers pag/@analyzers/<zid>/received (what "
+        "replay --expect waits for and asks). Prints its counters as JSON at exit.",
         epilog="Example: pagstream analyze --listen tcp/127.0.0.1:7447 --rerun save:live.rrd --record out.mcap",
     )
     p.add_argument("--mcap", nargs="+", metavar="REC", help="read recordings instead of zenoh")
@@ -385,9 +388,24 @@ def _analyze_parser(sub, name: str, summary: str) -> None:
     p.add_argument("--record", metavar="OUT.mcap", help="write inputs and outputs to MCAP")
     p.add_argument("--robots", metavar="PATTERN", help="robot names to serve, a key-expression chunk (e.g. 'cell1-*')")
     p.add_argument("--shard", metavar="I/N", help="serve only robots whose stable hash falls in shard I of N")
-    p.add_argument("--idle", type=float, default=5.0, metavar="S", help="close a run after S seconds of silence")
+    p.add_argument(
+        "--idle",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="close a robot's run after S seconds of silence and drop its state (default 5)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--stats", type=float, metavar="S", help="print counters to stderr every S seconds")
+    p.add_argument(
+        "--stats",
+        type=float,
+        metavar="S",
+        help="print counters to stderr every S seconds; above 50 robots: totals and the 10 robots with the most "
+        "refused or lost messages",
+    )
+    p.add_argument(
+        "--stats-all", action="store_true", help="the counters printed at exit list every robot, however many"
+    )
     options.encoder(p)
     options.ros(p)
     options.zenoh(p)

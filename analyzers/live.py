@@ -6,6 +6,14 @@ are ``pag/<robot>/grammar`` (one message per symbol), ``pag/<robot>/annotation``
 symbol, and a final one with ``"final": true`` when the run closes) and ``pag/<robot>/log``
 (``foxglove.Log`` lines). A bad message is counted, logged once per robot and kind, and skipped:
 nothing raises out of ``Analyzer.handle``.
+
+Delivery accounting: a sample whose attachment carries a sequence number and a sender id (what
+``pagstream replay`` sends, see ``pagstream.recorders.zenoh_io``) is counted per key; a gap in the
+numbers is a loss the analyzer can see, counted per robot (``"lost"`` in the stats) and logged once
+per robot. The live analyzer holds the liveliness token ``pag/@analyzers/<zid>`` once it is ready
+and answers ``pag/@analyzers/<zid>/received`` with these counts for the robots it serves, which is
+how replay knows what arrived. A robot silent for ``idle`` seconds has its run closed and its state
+dropped (its counters go to the totals); its delivery counts are kept ``ACK_KEEP_S`` longer.
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ import heapq
 import logging
 import math
 import os
+import struct
 import time
 import zlib
 from collections.abc import Callable, Sequence
@@ -31,6 +40,14 @@ __all__ = ["Analyzer", "mcap_inputs", "shard_of", "shard_filter", "serve"]
 log = logging.getLogger(__name__)
 
 _MAX_ROUTES = 65_536  # keys remembered with their parsed route (bounded: keys come from the network)
+_MAX_LEDGER = 262_144  # keys with delivery counts (bounded the same way; the oldest go first)
+ACK_KEEP_S = 600.0
+"""Seconds a key's delivery counts are kept after its last message (after the robot's eviction too)."""
+STATS_FULL_MAX = 50
+"""Above this many robots, ``Analyzer.stats`` summarises: totals and the ``STATS_TOP`` worst robots."""
+STATS_TOP = 10
+_SEQ = struct.Struct("<qQQ")  # replay's attachment: send time ns, sequence number, sender id
+_COUNTERS = ("runs", "poses", "symbols", "jumps")
 
 
 class Analyzer:
@@ -80,11 +97,20 @@ class Analyzer:
         self.robots: dict[str, RobotPipeline] = {}
         self.faults: dict[tuple[str, str], int] = {}
         self.outputs: dict[str, int] = {}
+        self.delivery: dict[str, list[int]] = {}  # robot -> [received, lost] (sequenced inputs only)
+        self.evicted = {"robots": 0, **dict.fromkeys(_COUNTERS, 0), "received": 0, "lost": 0}
+        self.evicted_faults: dict[str, int] = {}
         self._seen: dict[str, float] = {}
         self._said: dict[str, tuple[str, str]] = {}
+        self._warned_loss: set[str] = set()
         self._attachment = None
         self._routes: dict[str, tuple[str, str, bool]] = {}  # key -> robot, stream, wanted
+        self._robot_keys: dict[str, list[str]] = {}  # robot -> its keys in _routes
+        # key -> (sender, next sequence number, received, lost, last seen (monotonic s)); a tuple
+        # replaced whole, so the query callback (another thread) always reads a consistent one
+        self._ledger: dict[str, tuple[int, int, int, int, float]] = {}
         self._last_tick = -math.inf
+        self._last_sweep = -math.inf
         self._names = dcc_names(p_from_size(base))
 
     # -- faults ---------------------------------------------------------------------------
@@ -111,7 +137,6 @@ class Analyzer:
     ) -> None:
         """Process one message; never raises. ``log_time`` is its receive time (ns; default: now);
         ``attachment`` (bytes or zenoh ZBytes, e.g. a send time) goes out with the outputs it causes."""
-        self._attachment = attachment
         now = time.monotonic() if now is None else now
         log_time = time.time_ns() if log_time is None else log_time
         route = self._routes.get(key)
@@ -124,13 +149,79 @@ class Analyzer:
             route = (robot, stream, stream not in rec.OUTPUT_STREAMS and self.wants(robot))
             if len(self._routes) < _MAX_ROUTES:
                 self._routes[key] = route
+                if route[2]:
+                    self._robot_keys.setdefault(robot, []).append(key)
         robot, stream, wanted = route
         if not wanted:
             return
         try:
+            self._attachment = None
+            if attachment is not None:
+                b = attachment.to_bytes() if hasattr(attachment, "to_bytes") else bytes(attachment)
+                if len(b) == 24:
+                    _, seq, sender = _SEQ.unpack(b)
+                    self._count(robot, key, seq, sender, now)
+                if len(b) >= 8:
+                    self._attachment = b[:8]  # outputs carry the send time (latency), not the sequence
+            self._seen[robot] = now
             self._handle(robot, stream, data, log_time, now)
         except Exception as err:  # a live analyzer never dies on a bad message
             self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
+
+    # -- delivery accounting -------------------------------------------------------------------
+    def _count(self, robot: str, key: str, seq: int, sender: int, now: float) -> None:
+        """One sequenced message on ``key``: count it, and any gap before it as lost."""
+        e = self._ledger.get(key)
+        if e is None or e[0] != sender:  # a new sender: messages before its first one we see are lost
+            gap, entry = seq, (sender, seq + 1, 1, seq, now)
+        elif seq >= e[1]:
+            gap, entry = seq - e[1], (sender, seq + 1, e[2] + 1, e[3] + seq - e[1], now)
+        else:  # late (fills a gap counted before) or repeated
+            gap, entry = -1 if e[3] else 0, (sender, e[1], e[2] + 1, max(e[3] - 1, 0), now)
+        if e is None and len(self._ledger) >= _MAX_LEDGER:
+            self._sweep(now, force=True)
+        self._ledger[key] = entry
+        d = self.delivery.get(robot)
+        if d is None:
+            d = self.delivery[robot] = [0, 0]
+        d[0] += 1
+        if gap:
+            d[1] += gap
+            if gap > 0 and robot not in self._warned_loss:
+                self._warned_loss.add(robot)
+                log.warning(
+                    "robot %s: %d message(s) lost on %s (sequence number %d, expected %d); further losses are "
+                    "only counted",
+                    robot, gap, key, seq, seq - gap,
+                )  # fmt: skip
+
+    def acknowledge(self, robots, sender) -> dict[str, Any]:
+        """What replay's query asks: of ``robots``, those this analyzer serves (``serves``) and, per
+        key of theirs with messages from ``sender``, ``[received, next sequence number]``. Safe to
+        call from another thread (reads whole ledger tuples only)."""
+        serves: list[str] = []
+        keys: dict[str, list[int]] = {}
+        if not isinstance(robots, list) or type(sender) is not int:
+            return {"serves": serves, "keys": keys}
+        streams = rec.INPUT_STREAMS
+        for robot in robots[:1_000_000]:
+            if type(robot) is not str or not rec.ROBOT_RE.match(robot) or not self.wants(robot):
+                continue
+            serves.append(robot)
+            for stream in streams:
+                k = rec.key(robot, stream)
+                e = self._ledger.get(k)
+                if e is not None and e[0] == sender:
+                    keys[k] = [e[2], e[1]]
+        return {"serves": serves, "keys": keys}
+
+    def _sweep(self, now: float, force: bool = False) -> None:
+        """Drop delivery counts older than ``ACK_KEEP_S`` (or, when full, the oldest half)."""
+        old = [k for k, e in self._ledger.items() if now - e[4] > ACK_KEEP_S]
+        if force and len(old) < len(self._ledger) // 2:
+            old = sorted(self._ledger, key=lambda k: self._ledger[k][4])[: len(self._ledger) // 2]
+        for k in old:
+            del self._ledger[k]
 
     def _pipeline(self, robot: str) -> RobotPipeline:
         p = self.robots.get(robot)
@@ -159,7 +250,6 @@ class Analyzer:
             self.fault(robot, "bad fields", str(err))
             return
         p = self._pipeline(robot)
-        self._seen[robot] = now
         self._send(robot, p.push(record, log_time), log_time)
 
     def _send(self, robot: str, events: list[Event], log_time: int) -> None:
@@ -220,32 +310,100 @@ class Analyzer:
 
     # -- time ------------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> None:
-        """Close the runs of robots silent for longer than ``idle`` seconds."""
+        """Close the runs of robots silent for longer than ``idle`` seconds and drop their state."""
+        now = time.monotonic() if now is None else now
+        if now - self._last_sweep >= 5.0:
+            self._last_sweep = now
+            self._sweep(now)
         if self.idle is None:
             return
-        now = time.monotonic() if now is None else now
         if now - self._last_tick < min(self.idle / 4, 0.1):
             return
         self._last_tick = now
         for robot, seen in list(self._seen.items()):
             if now - seen > self.idle:
-                del self._seen[robot]
-                self._send(robot, self.robots[robot].flush(), time.time_ns())
+                p = self.robots.get(robot)
+                if p is not None:
+                    self._send(robot, p.flush(), time.time_ns())
+                self.evict(robot)
+
+    def evict(self, robot: str) -> None:
+        """Drop a robot's state (pipeline, routes, fault and delivery counters); its counters are
+        added to ``evicted`` / ``evicted_faults``, so the totals stay true. A robot that comes back
+        starts afresh (grammar index 0). Its delivery counts per key stay (``ACK_KEEP_S``)."""
+        self._seen.pop(robot, None)
+        self._said.pop(robot, None)
+        self._warned_loss.discard(robot)
+        for k in self._robot_keys.pop(robot, ()):
+            self._routes.pop(k, None)
+        p = self.robots.pop(robot, None)
+        ev = self.evicted
+        ev["robots"] += 1
+        if p is not None:
+            for k, v in p.stats().items():
+                ev[k] = ev.get(k, 0) + v
+        d = self.delivery.pop(robot, None)
+        if d is not None:
+            ev["received"] += d[0]
+            ev["lost"] += d[1]
+        for key in [k for k in self.faults if k[0] == robot]:
+            n = self.faults.pop(key)
+            self.evicted_faults[key[1]] = self.evicted_faults.get(key[1], 0) + n
+        log.info("robot %s: silent for %g s, state dropped", robot, self.idle)
 
     def close(self) -> None:
         """Close every open run (final annotations)."""
         for robot, p in self.robots.items():
             self._send(robot, p.flush(), time.time_ns())
 
-    def stats(self) -> dict[str, Any]:
+    def _robot_stats(self, robot: str) -> dict[str, int]:
+        p = self.robots.get(robot)
+        out = p.stats() if p is not None else dict.fromkeys(_COUNTERS, 0)
+        d = self.delivery.get(robot)
+        if d is not None:
+            out["received"], out["lost"] = d
+        return out
+
+    def totals(self) -> dict[str, Any]:
+        """Counters over every robot ever served (present and evicted), and faults by kind."""
+        tot = dict(self.evicted)
+        tot.pop("robots")
+        for robot in self.robots.keys() | self.delivery.keys():
+            for k, v in self._robot_stats(robot).items():
+                tot[k] = tot.get(k, 0) + v
+        faults = dict(self.evicted_faults)
+        for (_, kind), n in self.faults.items():
+            faults[kind] = faults.get(kind, 0) + n
+        return {"robots": len(self.robots.keys() | self.delivery.keys()), "evicted": self.evicted["robots"],
+                **tot, "faults": dict(sorted(faults.items()))}  # fmt: skip
+
+    def stats(self, full: bool | None = None) -> dict[str, Any]:
+        """Counters: per robot (``robots``, ``faults``) when there are at most ``STATS_FULL_MAX``
+        robots or ``full``; above that (and not ``full``), the ``STATS_TOP`` robots with the most
+        refused and lost messages only (``"summarised": true``). ``totals`` always covers every
+        robot, evicted ones included."""
         faults: dict[str, dict[str, int]] = {}
         for (robot, kind), n in sorted(self.faults.items()):
             faults.setdefault(robot, {})[kind] = n
-        return {
-            "robots": {r: p.stats() for r, p in sorted(self.robots.items())},
+        names = sorted(self.robots.keys() | self.delivery.keys())
+        summarise = not full and len(names) > STATS_FULL_MAX
+        if summarise:
+
+            def badness(r: str) -> tuple[int, str]:
+                d = self.delivery.get(r)
+                return (-(sum(faults.get(r, {}).values()) + (d[1] if d else 0)), r)
+
+            names = sorted(sorted(names, key=badness)[:STATS_TOP])
+            faults = {r: faults[r] for r in names if r in faults}
+        out = {
+            "robots": {r: self._robot_stats(r) for r in names},
             "outputs": dict(self.outputs),
             "faults": faults,
+            "totals": self.totals(),
         }
+        if summarise:
+            out["summarised"] = True
+        return out
 
 
 def shard_of(robot: str, n: int) -> int:
@@ -357,7 +515,7 @@ def serve(a, models: dict | None, encoding) -> int:
     finally:
         if session is not None:
             session.close()
-    stats = an.stats()
+    stats = an.stats(full=True if getattr(a, "stats_all", False) else None)
     if out.publishers is not None:
         stats["zenoh_outputs"] = {"sent": out.publishers.sent}
     print(json.dumps({"stats": stats}), file=sys.stdout)
@@ -374,12 +532,31 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop) -> None:
 
     lock = threading.Lock()  # zenoh calls back from its own threads; ticks run here
 
+    from pagstream.recorders.zenoh_io import analyzer_received_key, analyzer_token_key
+
     def on_sample(s: zenoh.Sample) -> None:
         with lock:
             an.handle(str(s.key_expr), s.payload.to_bytes(), attachment=s.attachment)
 
+    zid = str(session.info.zid())
+    received_key = analyzer_received_key(zid)
+
+    def on_query(q: zenoh.Query) -> None:  # replay asks what arrived; never raises, never waits for the lock
+        try:
+            req = json.loads(q.payload.to_bytes()) if q.payload is not None else {}
+            ans = an.acknowledge(req.get("robots"), req.get("sender")) if isinstance(req, dict) else None
+            q.reply(received_key, json.dumps(ans or {"serves": [], "keys": {}}))
+        except Exception as err:
+            log.warning("acknowledgement query not answered (%s: %s)", type(err).__name__, err)
+
     sub = session.declare_subscriber(f"pag/{a.robots or '*'}/*", on_sample, allowed_origin=zenoh.Locality.REMOTE)
-    print("analyzing pag/<robot>/{pose,poses,transition,wrench,outcome}", file=sys.stderr, flush=True)
+    qbl = session.declare_queryable(received_key, on_query)
+    token = session.liveliness().declare_token(analyzer_token_key(zid))  # ready: models and kernels are loaded
+    print(
+        f"analyzing pag/<robot>/{{pose,poses,transition,wrench,outcome}} as {analyzer_token_key(zid)}",
+        file=sys.stderr,
+        flush=True,
+    )
     t_end = None if a.duration is None else time.monotonic() + a.duration
     last_stats = last_flush = time.monotonic()
     while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end):
@@ -392,8 +569,10 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop) -> None:
             if out.writer is not None and now - last_flush >= 0.5:
                 out.writer.flush()
                 last_flush = now
+    token.undeclare()
     sub.undeclare()
     lock.acquire()  # a callback still running finishes first
+    qbl.undeclare()  # after the last sample: a final query still sees every count
 
 
 def _paths(recordings):

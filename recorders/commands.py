@@ -170,15 +170,21 @@ def _import_parser(sub, name: str, summary: str) -> None:
 
 
 # -- replay, record, recover, router ------------------------------------------------------------
+UNCONFIRMED_EXIT = 3
+"""Exit code of ``replay --expect N`` when some messages were not confirmed by the analyzers."""
+
+
 def replay(a: argparse.Namespace) -> int:
     from .replay import replay as play
     from .sources import recording_paths
     from .zenoh_io import open_session
 
     paths = recording_paths(a.recordings)
+    if a.expect < 0:
+        raise PagstreamError(f"--expect takes a number of analyzers >= 0, not {a.expect}")
     stop = stop_event()
     with open_session(a) as session:
-        sent = play(
+        rep = play(
             session,
             paths,
             rate=a.rate,
@@ -188,14 +194,41 @@ def replay(a: argparse.Namespace) -> int:
             stagger=a.stagger,
             wait=a.wait,
             stop=stop,
+            expect=a.expect,
+            drain=a.drain,
         )
+    sent = rep.sent
+    robots = sorted({k.split("/")[1] for k in sent})
+    lost = rep.unconfirmed_robots()
     if a.json:
-        print(json.dumps({"sent": sent}))
+        print(json.dumps(rep.to_json()))
     else:
-        robots = sorted({k.split("/")[1] for k in sent})
-        print(f"sent {sum(sent.values())} messages for {len(robots)} robots ({', '.join(robots)})")
-        for k in sorted(sent):
-            print(f"  {k}: {sent[k]}")
+        what = "" if rep.complete else " (stopped before the end)"
+        if rep.confirmed is None:
+            print(
+                f"sent {sum(sent.values())} messages for {len(robots)} robots ({', '.join(robots)}){what}; "
+                "delivery not confirmed (--expect 0)"
+            )
+            for k in sorted(sent):
+                print(f"  {k}: {sent[k]}")
+        else:
+            ok = sum(rep.confirmed.values())
+            print(
+                f"sent {sum(sent.values())} messages for {len(robots)} robots{what}; {ok} confirmed by "
+                f"{len(rep.analyzers)} analyzer(s) in {rep.drain_s:.1f} s"
+            )
+            for k in sorted(sent):
+                print(f"  {k}: sent {sent[k]}, confirmed {rep.confirmed.get(k, 0)}")
+    if lost:
+        names = ", ".join(f"{r} ({n})" for r, n in sorted(lost.items(), key=lambda x: (-x[1], x[0]))[:20])
+        more = f" and {len(lost) - 20} more" if len(lost) > 20 else ""
+        unserved = f"; no analyzer serves {', '.join(rep.unserved[:10])}" if rep.unserved else ""
+        print(
+            f"pagstream: error: {sum(lost.values())} of {sum(sent.values())} messages not confirmed by the "
+            f"analyzers after {a.drain:g} s, robots (unconfirmed messages): {names}{more}{unserved}",
+            file=sys.stderr,
+        )
+        return UNCONFIRMED_EXIT
     return 0
 
 
@@ -204,9 +237,15 @@ def _replay_parser(sub, name: str, summary: str) -> None:
         name,
         help=summary,
         description="Publish each recording's streams on pag/<robot>/... with the recorded timing scaled by "
-        "--rate. Several recordings play at once as several robots (robot-<i> when names collide). Every "
-        "publisher waits for a subscriber; puts are reliable with congestion control BLOCK.",
-        epilog="Example: pagstream replay recordings/*.mcap --rate 0 --connect tcp/127.0.0.1:7447",
+        "--rate. Several recordings play at once as several robots (robot-<i> when names collide). Puts are "
+        "reliable with congestion control BLOCK; each sample's attachment carries its send time, a sequence "
+        "number per key and a sender id. With --expect N, replay waits for N analyzers (their liveliness "
+        "tokens pag/@analyzers/<zid>) before sending, then keeps its session open until the analyzers that "
+        "serve each robot confirm every message (--drain). With --expect 0 (the default) it only waits for "
+        "one subscriber per key and confirms nothing: messages still in flight when it exits can be lost "
+        "unseen. Exit codes: 0 done (every message confirmed, with --expect); 2 error (e.g. the analyzers "
+        "never came); 3 some messages not confirmed (the robots are named on stderr).",
+        epilog="Example: pagstream replay recordings/*.mcap --rate 0 --expect 1 --connect tcp/127.0.0.1:7447",
     )
     options.recordings(p)
     p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast; 0 = as fast as taken)")
@@ -226,7 +265,24 @@ def _replay_parser(sub, name: str, summary: str) -> None:
         metavar="S",
         help="start robot i of n i/n*S seconds (recording time) later, so robots are not in lockstep",
     )
-    p.add_argument("--wait", type=float, default=10.0, metavar="S", help="seconds to wait for subscribers")
+    p.add_argument(
+        "--expect",
+        type=int,
+        default=0,
+        metavar="N",
+        help="wait for N analyzers before sending and have them confirm every message (exit 3 naming the robots "
+        "whose messages they did not confirm); 0 (default) = no analyzers awaited, nothing confirmed",
+    )
+    p.add_argument(
+        "--wait", type=float, default=10.0, metavar="S", help="seconds to wait for the analyzers / subscribers"
+    )
+    p.add_argument(
+        "--drain",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="with --expect: seconds to wait after the last message for the analyzers' confirmations (default 30)",
+    )
     p.add_argument("--json", action="store_true", help="print the counts as JSON")
     options.zenoh(p)
     p.set_defaults(run=replay)

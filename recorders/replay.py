@@ -1,12 +1,22 @@
-"""``pagstream replay``: recordings published on zenoh as live robots, with their recorded timing."""
+"""``pagstream replay``: recordings published on zenoh as live robots, with their recorded timing,
+and, with ``expect`` analyzers, delivery confirmed by them (``ReplayReport``).
+
+Every sample carries ``zenoh_io.pack_attachment``'s 24 bytes: send time, a sequence number per key
+(0, 1, 2 …) and this run's sender id. An analyzer counts what it received per key and answers
+queries on ``pag/@analyzers/<zid>/received`` (see ``pagstream.analyzers.live``); replay asks until
+every key's messages are confirmed by the analyzers that serve its robot, or ``drain`` seconds pass.
+"""
 
 from __future__ import annotations
 
 import json
 import os
-import struct
+import random
+import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -14,7 +24,14 @@ from pagstream import records as rec
 from pagstream.errors import PagstreamError
 
 from .sources import input_messages
-from .zenoh_io import reliable_publisher, wait_matching
+from .zenoh_io import (
+    ANALYZER_RECEIVED,
+    ANALYZER_TOKENS,
+    pack_attachment,
+    reliable_publisher,
+    unpack_attachment,
+    wait_matching,
+)
 
 __all__ = [
     "fleet_names",
@@ -24,21 +41,24 @@ __all__ = [
     "replay",
     "send_time_attachment",
     "attachment_time",
+    "ReplayReport",
 ]
 
 
 _MIN_SLEEP = 0.001  # seconds: a shorter sleep overshoots, so messages due sooner are sent at once
 
 
-def send_time_attachment() -> bytes:
-    """The wall-clock send time (int64 ns, little-endian) carried in each sample's attachment."""
-    return struct.pack("<q", time.time_ns())
+def send_time_attachment(seq: int = 0, sender: int = 0) -> bytes:
+    """The attachment of one sample: wall-clock send time (int64 ns), sequence number and sender id
+    (uint64 each), little-endian (``zenoh_io.pack_attachment``)."""
+    return pack_attachment(seq, sender)
 
 
 def attachment_time(att) -> int | None:
+    """The send time (ns) of an attachment (24-byte or the older 8-byte form), None without one."""
     try:
-        b = att.to_bytes() if att is not None else b""
-        return struct.unpack("<q", b)[0] if len(b) == 8 else None
+        b = att.to_bytes() if hasattr(att, "to_bytes") else bytes(att) if att is not None else b""
+        return unpack_attachment(b)[0]
     except Exception:
         return None
 
@@ -131,6 +151,195 @@ def replay_schedule(
     return schedule
 
 
+@dataclass
+class ReplayReport:
+    """What ``replay`` did: messages sent per key and, when analyzers were expected, how many of
+    them the analyzers serving each key's robot confirmed (``confirmed``; None without ``expect``)."""
+
+    sent: dict[str, int]
+    expect: int = 0
+    complete: bool = True  # False when stopped (SIGINT/SIGTERM) before the last message
+    confirmed: dict[str, int] | None = None
+    analyzers: list[str] = field(default_factory=list)  # zids of the analyzers that answered
+    unserved: list[str] = field(default_factory=list)  # robots no answering analyzer serves
+    drain_s: float = 0.0  # seconds spent waiting for confirmations
+
+    @property
+    def unconfirmed(self) -> dict[str, int]:
+        """Messages per key not confirmed (empty without ``expect``: nothing was asked)."""
+        if self.confirmed is None:
+            return {}
+        return {k: n - self.confirmed.get(k, 0) for k, n in sorted(self.sent.items()) if self.confirmed.get(k, 0) < n}
+
+    def unconfirmed_robots(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for k, n in self.unconfirmed.items():
+            robot = k.split("/")[1]
+            out[robot] = out.get(robot, 0) + n
+        return out
+
+    def to_json(self) -> dict:
+        d: dict = {"sent": self.sent, "complete": self.complete, "expect": self.expect}
+        if self.confirmed is not None:
+            d.update(
+                confirmed=self.confirmed,
+                unconfirmed=self.unconfirmed,
+                analyzers=self.analyzers,
+                unserved=self.unserved,
+                drain_s=round(self.drain_s, 3),
+            )
+        return d
+
+
+class _Analyzers:
+    """The analyzers alive now, from their liveliness tokens (``pag/@analyzers/<zid>``)."""
+
+    def __init__(self, session: zenoh.Session):
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._sub = session.liveliness().declare_subscriber(ANALYZER_TOKENS, self._on_token, history=True)
+
+    def _on_token(self, s: zenoh.Sample) -> None:
+        zid = str(s.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if s.kind == zenoh.SampleKind.PUT:
+                self._alive.add(zid)
+            else:
+                self._alive.discard(zid)
+
+    @property
+    def alive(self) -> set[str]:
+        with self._lock:
+            return set(self._alive)
+
+    def wait(self, n: int, timeout: float, stop) -> tuple[set[str], float]:
+        """Wait (at most ``timeout`` s) until ``n`` analyzers are alive; ``(alive, seconds waited)``."""
+        t0 = time.monotonic()
+        while len(self.alive) < n and time.monotonic() - t0 < timeout and not (stop is not None and stop.is_set()):
+            time.sleep(0.02)
+        return self.alive, time.monotonic() - t0
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _ask(session: zenoh.Session, sender: int, robots: list[str], timeout: float) -> dict[str, dict]:
+    """One round of acknowledgements: ``{zid: {"serves": [robot…], "keys": {key: [received, next]}}}``."""
+    out: dict[str, dict] = {}
+    payload = json.dumps({"sender": sender, "robots": robots})
+    try:
+        replies = session.get(
+            ANALYZER_RECEIVED,
+            payload=payload,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=timeout,
+        )
+        for r in replies:  # ends when every queryable answered, or at the timeout
+            if r.ok is None:
+                continue
+            try:
+                zid = str(r.ok.key_expr).split("/")[2]
+                d = json.loads(r.ok.payload.to_bytes())
+                out[zid] = {"serves": [x for x in d["serves"] if isinstance(x, str)], "keys": dict(d["keys"])}
+            except (ValueError, KeyError, TypeError, IndexError):
+                continue  # not an analyzer's answer: ignored
+    except zenoh.ZError:
+        pass
+    return out
+
+
+def _drain(
+    session: zenoh.Session,
+    sent: dict[str, int],
+    sender: int,
+    expect: int,
+    analyzers: _Analyzers,
+    timeout: float,
+    stop,
+    say: Callable[[str], None],
+) -> tuple[dict[str, int], list[str], list[str]]:
+    """Ask the analyzers until every key's messages are accounted for by the analyzers serving its
+    robot (each saw the key's last sequence number), or ``timeout`` s pass.
+
+    Returns ``(confirmed per key, zids that answered, robots no answering analyzer serves)``."""
+    robot_of = {k: k.split("/")[1] for k in sent}
+    state: dict[str, dict] = {}  # zid -> {"serves": set, "keys": {key: (received, next)}}
+    outstanding = {k for k, n in sent.items() if n}
+    unserved: set[str] = set()
+    t0 = time.monotonic()
+    deadline = t0 + timeout
+    last_note = t0
+    while outstanding and not (stop is not None and stop.is_set()):
+        now = time.monotonic()
+        if now >= deadline:
+            break
+        robots = sorted({robot_of[k] for k in outstanding})
+        for zid, ans in _ask(session, sender, robots, min(2.0, max(deadline - now, 0.1))).items():
+            st = state.setdefault(zid, {"serves": set(), "keys": {}})
+            st["serves"].update(ans["serves"])
+            for k, v in ans["keys"].items():
+                if isinstance(v, list) and len(v) == 2 and all(type(x) is int for x in v):
+                    st["keys"][k] = (v[0], v[1])
+        alive = analyzers.alive
+        everyone = len(state) >= expect and alive <= set(state)  # every analyzer alive has answered
+        for k in list(outstanding):
+            servers = [st for st in state.values() if robot_of[k] in st["serves"]]
+            if not servers:
+                if everyone:  # nobody serves this robot: it cannot be confirmed
+                    unserved.add(robot_of[k])
+                    outstanding.discard(k)
+            elif all(st["keys"].get(k, (0, 0))[1] >= sent[k] for st in servers):
+                outstanding.discard(k)  # every server saw the last message (and counted any gap)
+        if outstanding:
+            if time.monotonic() - last_note >= 5.0:
+                last_note = time.monotonic()
+                left = sum(sent[k] for k in outstanding)
+                say(f"still waiting for {len(outstanding)} keys ({left} messages) to be confirmed")
+            time.sleep(min(0.2, max(deadline - time.monotonic(), 0)))
+    confirmed: dict[str, int] = {}
+    for k, n in sent.items():
+        counts = [st["keys"].get(k, (0, 0))[0] for st in state.values() if robot_of[k] in st["serves"]]
+        confirmed[k] = min(min(counts), n) if counts else 0
+    return confirmed, sorted(state), sorted(unserved)
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _await_analyzers(analyzers: _Analyzers, expect: int, wait: float, stop, say) -> bool:
+    """Wait for ``expect`` analyzers; False when stopped first, PagstreamError when they never come."""
+    say(f"waiting up to {wait:g} s for {expect} analyzer(s) (liveliness tokens {ANALYZER_TOKENS})")
+    alive, waited = analyzers.wait(expect, wait, stop)
+    if len(alive) >= expect:
+        say(f"{len(alive)} analyzer(s) ready after {waited:.1f} s: {', '.join(sorted(alive))}")
+        return True
+    if stop is not None and stop.is_set():
+        return False
+    raise PagstreamError(
+        f"saw {len(alive)} of the {expect} analyzer(s) expected ({ANALYZER_TOKENS}) after {wait:g} s; "
+        "start them first, or lower --expect (0: do not wait for analyzers)"
+    )
+
+
+def _send(schedule, pubs: dict, rate: float, sender: int, stop) -> tuple[dict[str, int], bool]:
+    """Put every message at its time (``rate`` 0: at once), numbered per key; ``(sent per key, complete)``."""
+    seq: dict[str, int] = dict.fromkeys(pubs, 0)
+    start = time.monotonic()
+    for rel_ns, _, key, data in schedule:
+        if stop is not None and stop.is_set():
+            return {k: n for k, n in seq.items() if n}, False
+        if rate > 0:
+            delay = start + rel_ns / 1e9 / rate - time.monotonic()
+            if delay > _MIN_SLEEP:  # what is due within it goes now: a sleep cannot be shorter
+                time.sleep(delay)
+        n = seq[key]
+        pubs[key].put(data, attachment=pack_attachment(n, sender))
+        seq[key] = n + 1
+    return {k: n for k, n in seq.items() if n}, True
+
+
 def replay(
     session: zenoh.Session,
     paths: Sequence[str | os.PathLike],
@@ -143,38 +352,50 @@ def replay(
     wait: float = 10.0,
     stop=None,
     ros=None,
-) -> dict[str, int]:
-    """Publish every recording's input streams; returns the number of messages sent per key.
+    expect: int = 0,
+    drain: float = 30.0,
+    say: Callable[[str], None] = _stderr,
+) -> ReplayReport:
+    """Publish every recording's input streams; returns what was sent (and confirmed).
 
-    ``rate`` scales the recorded timing (2 = twice as fast); 0 sends as fast as the subscribers
-    take the messages (reliable, BLOCK). Every publisher first waits up to ``wait`` seconds for a
-    matching subscriber. ``loops``, ``batch`` (poses per ``pag/<robot>/poses`` message) and
-    ``stagger`` (seconds, so robots sampled on the same clock are not in lockstep) are those of
-    ``replay_schedule``.
-    """
+    ``rate`` scales the recorded timing (0: as fast as the subscribers take them; BLOCK). With
+    ``expect`` = N > 0, nothing is sent before N analyzers are alive (``wait`` s, else
+    PagstreamError), and afterwards the analyzers serving each robot are asked until they confirm
+    every message, or ``drain`` s pass (``ReplayReport.unconfirmed``). With 0, publishers wait for
+    one subscriber each and nothing is confirmed. ``loops``, ``batch``, ``stagger``: see
+    ``replay_schedule``; ``say`` gets the progress lines (stderr by default)."""
     schedule = replay_schedule(fleet_plan(paths, rename, ros), loops=loops, batch=batch, stagger=stagger)
-    pubs = {key: reliable_publisher(session, key) for key in {it[2] for it in schedule}}
-    if not wait_matching(list(pubs.values()), wait):
-        missing = sorted(k for k, p in pubs.items() if not p.matching_status.matching)
-        for p in pubs.values():
-            p.undeclare()
-        raise PagstreamError(
-            f"no subscriber for {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''} after {wait:g} s"
-        )
-    sent: dict[str, int] = {}
-    start = time.monotonic()
+    keys = sorted({it[2] for it in schedule})
+    analyzers = _Analyzers(session) if expect > 0 else None
+    pubs = {key: reliable_publisher(session, key) for key in keys}
     try:
-        for rel_ns, _, key, data in schedule:
-            if stop is not None and stop.is_set():
-                break
-            if rate > 0:
-                delay = start + rel_ns / 1e9 / rate - time.monotonic()
-                if delay > _MIN_SLEEP:  # what is due within it goes now: a sleep cannot be shorter
-                    time.sleep(delay)
-            pubs[key].put(data, attachment=send_time_attachment())
-            sent[key] = sent.get(key, 0) + 1
+        t_wait = time.monotonic()
+        if analyzers is not None and not _await_analyzers(analyzers, expect, wait, stop, say):
+            return ReplayReport({}, expect, complete=False, confirmed={})
+        left = max(wait - (time.monotonic() - t_wait), 1.0)
+        if not wait_matching(list(pubs.values()), left):
+            missing = sorted(k for k, p in pubs.items() if not p.matching_status.matching)
+            raise PagstreamError(
+                f"no subscriber for {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''} after {wait:g} s"
+            )
+        sender = random.getrandbits(63) | 1
+        say(f"sending {len(schedule)} messages on {len(keys)} keys (sender id {sender:x})")
+        start = time.monotonic()
+        sent, complete = _send(schedule, pubs, rate, sender, stop)
+        report = ReplayReport(sent, expect, complete)
+        if analyzers is None:
+            time.sleep(0.3)  # let the last samples leave before the publishers go (not a confirmation)
+            return report
+        total = sum(sent.values())
+        say(f"sent {total} messages in {time.monotonic() - start:.2f} s; waiting up to {drain:g} s for confirmations")
+        t_drain = time.monotonic()
+        report.confirmed, report.analyzers, report.unserved = _drain(
+            session, sent, sender, expect, analyzers, drain, stop, say
+        )
+        report.drain_s = time.monotonic() - t_drain
+        return report
     finally:
-        time.sleep(0.3)  # let the last samples leave before the publishers go
         for p in pubs.values():
             p.undeclare()
-    return sent
+        if analyzers is not None:
+            analyzers.close()

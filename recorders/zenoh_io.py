@@ -1,21 +1,106 @@
-"""One way to open a zenoh session for every command, and reliable publishers.
+"""One way to open a zenoh session for every command, reliable publishers, and the small protocol
+between ``replay`` and the analyzers (liveliness tokens, sequence numbers, acknowledgements).
 
 * ``--zenoh-config FILE.json5`` is passed to zenoh untouched (TLS, access control, routers work
   as zenoh documents them); ``--mode``, ``--connect`` and ``--listen`` are applied on top.
 * Without a config file, giving ``--connect`` or ``--listen`` means the endpoints are known:
-  multicast and gossip scouting are then turned off, so nothing is sent anywhere else.
+  multicast scouting is then turned off, so nothing is sent to a multicast group. Gossip scouting
+  (which only travels over established sessions) stays off too, except in two cases where zenoh
+  needs it: a router, and a peer that ``--connect``s. zenoh 1.10 peers exchange data with each
+  other directly, never through a router, and learn each other's addresses by gossip; so such a
+  peer also listens on an ephemeral port of the local address that reaches its first ``tcp/``
+  endpoint (unless ``--listen`` is given), and the other peers of that router connect to it there.
+  ``--mode client`` talks to the router only.
+
+Delivery protocol (see ``pagstream replay --expect``):
+
+* an analyzer that is ready to take samples holds the liveliness token ``pag/@analyzers/<zid>``
+  and answers queries on ``pag/@analyzers/<zid>/received``. ``@analyzers`` is a verbatim chunk:
+  no wildcard (``pag/*/*``, ``pag/**``) matches it, so no subscriber or recorder of robot streams
+  ever sees these keys;
+* every sample replay publishes carries a 24-byte attachment: send time (int64 ns), sequence
+  number (uint64, 0, 1, 2 … per key) and sender id (uint64, random per replay run), little-endian.
+  Readers still accept the older 8-byte form (send time only).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import socket
+import struct
 import time
 
 import zenoh
 
 from pagstream.errors import PagstreamError
 
-__all__ = ["zenoh_config", "open_session", "reliable_publisher", "wait_matching"]
+__all__ = [
+    "zenoh_config",
+    "open_session",
+    "reliable_publisher",
+    "wait_matching",
+    "Publishers",
+    "ANALYZERS",
+    "ANALYZER_TOKENS",
+    "ANALYZER_RECEIVED",
+    "analyzer_token_key",
+    "analyzer_received_key",
+    "pack_attachment",
+    "unpack_attachment",
+]
+
+ANALYZERS = "pag/@analyzers"
+"""Prefix of the analyzers' own keys (a verbatim chunk: ``pag/*/*`` and ``pag/**`` never match it)."""
+ANALYZER_TOKENS = f"{ANALYZERS}/*"
+"""Liveliness key expression of every ready analyzer."""
+ANALYZER_RECEIVED = f"{ANALYZERS}/*/received"
+"""Key expression replay queries for acknowledgements."""
+
+_ATT = struct.Struct("<qQQ")  # send time ns, sequence number, sender id
+_ATT_TIME = struct.Struct("<q")
+
+
+def analyzer_token_key(zid) -> str:
+    return f"{ANALYZERS}/{zid}"
+
+
+def analyzer_received_key(zid) -> str:
+    return f"{ANALYZERS}/{zid}/received"
+
+
+def pack_attachment(seq: int, sender: int, t_ns: int | None = None) -> bytes:
+    """24 bytes: send time (int64 ns, now by default), sequence number, sender id (uint64 each)."""
+    return _ATT.pack(time.time_ns() if t_ns is None else t_ns, seq, sender)
+
+
+def unpack_attachment(b: bytes) -> tuple[int | None, int | None, int | None]:
+    """``(send time ns, sequence, sender)`` from an attachment's bytes; None for what it lacks
+    (8 bytes: the send time only; any other length: nothing)."""
+    n = len(b)
+    if n == 24:
+        return _ATT.unpack(b)
+    if n == 8:
+        return _ATT_TIME.unpack(b)[0], None, None
+    return None, None, None
+
+
+def _local_address_towards(endpoint: str) -> str | None:
+    """The local IP address the system would use to reach a ``tcp/HOST:PORT`` endpoint (no packet
+    is sent: a UDP socket is only connected), or None."""
+    proto, _, rest = endpoint.partition("/")
+    if proto != "tcp" or ":" not in rest:
+        return None
+    host, _, port = rest.split("#")[0].rpartition(":")
+    host = host.strip("[]")
+    try:
+        family, _, _, _, addr = socket.getaddrinfo(host, int(port), proto=socket.IPPROTO_UDP)[0]
+        with contextlib.closing(socket.socket(family, socket.SOCK_DGRAM)) as s:
+            s.connect(addr)
+            local = s.getsockname()[0]
+    except (OSError, ValueError, IndexError):
+        return None
+    return f"[{local}]" if ":" in local else local
 
 
 def zenoh_config(
@@ -32,10 +117,15 @@ def zenoh_config(
         if listen:
             settings["listen/endpoints"] = list(listen)
         if not config_file and (connect or listen):
+            peer = mode in (None, "peer")
+            gossip = mode == "router" or (peer and bool(connect))
             settings["scouting/multicast/enabled"] = False
-            settings["scouting/gossip/enabled"] = False
+            settings["scouting/gossip/enabled"] = gossip
+            if gossip:  # routers connect to nobody; peers to the peers their router tells them of
+                settings["scouting/gossip/autoconnect"] = {"router": [], "peer": ["router", "peer"]}
             if not listen:
-                settings["listen/endpoints"] = []
+                local = _local_address_towards(connect[0]) if peer and connect else None
+                settings["listen/endpoints"] = [f"tcp/{local}:0"] if local else []
         for k, v in settings.items():
             cfg.insert_json5(k, json.dumps(v))
     except Exception as err:  # zenoh raises ZError for bad files and keys

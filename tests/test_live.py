@@ -30,7 +30,7 @@ def test_live_analysis_equals_the_offline_one_for_four_robots(tmp_path):
     an = start("analyze", "--listen", ep, "--record", str(tmp_path / "live.mcap"), "--idle", "30")
     try:
         wait_line(an, "analyzing")
-        rep = run("replay", *map(str, FOUR), "--rate", "0", "--connect", ep, "--json")
+        rep = run("replay", *map(str, FOUR), "--rate", "0", "--expect", "1", "--connect", ep, "--json")
         assert rep.returncode == 0, rep.stderr
         time.sleep(1.0)
     finally:
@@ -56,7 +56,7 @@ def test_batched_replay_gives_the_same_analysis_and_recording(tmp_path):
     an = start("analyze", "--listen", ep, "--record", str(tmp_path / "live.mcap"), "--idle", "30")
     try:
         wait_line(an, "analyzing")
-        args = ["--rate", "0", "--batch", "10", "--stagger", "0.005", "--connect", ep, "--json"]
+        args = ["--rate", "0", "--batch", "10", "--stagger", "0.005", "--expect", "1", "--connect", ep, "--json"]
         rep = run("replay", *map(str, FOUR), *args)
         assert rep.returncode == 0, rep.stderr
         sent = last_json(rep.stdout)["sent"]

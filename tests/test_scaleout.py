@@ -50,7 +50,8 @@ def test_two_sharded_analyzers_split_the_fleet_exactly(tmp_path):
             ),
         )
         time.sleep(1.0)  # subscriptions propagate through the router
-        rep = run("replay", *map(str, recs), "--rate", "0", "--mode", "client", "--connect", ep, "--json")
+        args = ["--rate", "0", "--expect", "2", "--mode", "client", "--connect", ep, "--json"]
+        rep = run("replay", *map(str, recs), *args)  # both analyzers confirm every message
         assert rep.returncode == 0, rep.stderr
         deadline = time.monotonic() + 120
         while len(finals) < 8 and time.monotonic() < deadline:  # every run's final annotation, via the router
