@@ -112,6 +112,9 @@ class Analyzer:
         self._last_tick = -math.inf
         self._last_sweep = -math.inf
         self._names = dcc_names(p_from_size(base))
+        behavior = (models or {}).get("behavior")
+        self._known = set(behavior.tracker.states_) if behavior is not None and behavior.tracker else None
+        self._unknown: set[str] = set()  # behavior names already warned about (bounded below)
 
     # -- faults ---------------------------------------------------------------------------
     def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
@@ -274,8 +277,10 @@ class Analyzer:
             elif kind is Fault:
                 if r.kind != "jump":  # bridged jumps are counted per robot (stats), not refused input
                     self.fault(robot, r.kind, r.detail, r.count)
-            elif sink is not None and kind is rec.Transition:
-                sink.log_transition(robot, sample, r.t_ns, r.behavior)
+            elif kind is rec.Transition:
+                self._check_behavior(robot, r.behavior)
+                if sink is not None:
+                    sink.log_transition(robot, sample, r.t_ns, r.behavior)
             elif sink is not None and kind is rec.Wrench:
                 sink.log_wrench(robot, sample, r.t_ns, r.force, r.torque)
 
@@ -307,6 +312,16 @@ class Analyzer:
 
     def _log(self, robot: str, t_ns: int, text: str, level: str, log_time: int) -> None:
         self._out(robot, rec.Log(t_ns, text, level), log_time)
+
+    def _check_behavior(self, robot: str, name: str) -> None:
+        """Warn once per name when a robot's transitions name a behavior the model never saw."""
+        if self._known is None or name in self._known or name in self._unknown or len(self._unknown) >= 100:
+            return
+        self._unknown.add(name)
+        log.warning(
+            "robot %s: behavior %r is not one the model knows (%s): its annotations cannot name it",
+            robot, name[:60], ", ".join(sorted(self._known)),
+        )  # fmt: skip
 
     # -- time ------------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> None:

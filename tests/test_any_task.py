@@ -68,3 +68,11 @@ def test_the_bundled_hiro_models_warn_on_a_foreign_task_and_strict_refuses(tmp_p
     r = run("review", str(tmp_path / "runs"), "--model", "--strict", "-o", str(tmp_path / "s.rrd"))
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("pagstream: error:")]
     assert r.returncode == 2 and len(err) == 1 and "--strict" in err[0]
+
+
+def test_the_live_analyzer_warns_once_about_behaviors_the_model_never_saw(tmp_path):
+    write_task(pick_and_place(1, 4), tmp_path / "runs")
+    r = run("analyze", "--mcap", str(tmp_path / "runs"))
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if "is not one the model knows" in ln]
+    assert {ln.split("'")[1] for ln in lines} == {"reach", "grasp", "lift", "carry", "place"}
