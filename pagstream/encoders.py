@@ -22,13 +22,27 @@ Decisions:
   counted (``out_of_range``) like a non-finite one: it never becomes the reference point.
 * **Duplicate or backwards timestamps** (not later than the last accepted sample) are dropped and
   counted; the first sample with a time is kept.
-* **Jumps**: a sample more than ``max_jump`` metres from the previous accepted one is a change of
-  reference, not motion (the HIRO logger jumps ~56 mm in one 5 ms sample at the start of the
-  rotation; the fastest real motion in the data is 0.35 mm per sample). It is counted and bridged:
-  the curve is built from raw displacements, ``bridged_i = bridged_{i-1} + (x_i - x_{i-1})``, and a
-  jump's displacement is left out, so it adds no path and the curve goes on from where it was.
-  Only differences of consecutive raw samples enter the curve, never a running offset, so no
-  rounding of large coordinates can turn into path.
+* **Jumps** are judged by speed, with the actual time between samples, so the rule holds at any
+  sample rate: a sample whose raw displacement from the previous accepted sample exceeds
+  ``min(max_jump, max_speed * dt * time_unit)`` metres, ``dt`` being the time between the two, is a
+  change of reference, not motion. ``max_speed`` (default 2 m/s) is faster than an arm moves its end
+  effector; ``time_unit`` (default 1e-9) is the seconds per unit of the times given (int ns in
+  pagstream streams; pass 1.0 for float seconds). ``max_jump`` (default 0.5 m) is a hard cap per
+  sample whatever the gap, and what bounds the output (below). A threshold per *sample* would
+  depend on the rate: the old 10 mm per sample is 2 m/s at HIRO's 200 Hz but 0.1 m/s at 10 Hz,
+  which threw real motion away (11,442 of 12,765 samples of a 10 Hz TF bag, 304 m of path encoded
+  as 6.3 m) and Baxter's 15 mm moves in 40 ms (0.375 m/s). The HIRO logger jumps ~56 mm in one
+  5 ms sample at the start of the rotation (11 m/s); the fastest real motion in the data is 0.35 mm
+  per sample (0.07 m/s); at 200 Hz the speed rule is exactly the old 10 mm, so HIRO grammars do not
+  change. ``max_speed=None`` turns the speed rule off (distance only: ``max_jump`` per sample, whose
+  default is then the old 10 mm, ``DEFAULT_MAX_JUMP_DISTANCE_ONLY``). Without times (``encode`` or
+  ``frenet_frames`` with ``t=None``: samples are indices, the rate is unknown) only that distance
+  rule applies. ``dt`` is computed so that no int64 difference overflows; a sample after a gap
+  (dropped or missing samples) may move further, up to ``max_jump``.
+  A jump is counted and bridged: the curve is built from raw displacements, ``bridged_i =
+  bridged_{i-1} + (x_i - x_{i-1})``, and a jump's displacement is left out, so it adds no path and
+  the curve goes on from where it was. Only differences of consecutive raw samples enter the curve,
+  never a running offset, so no rounding of large coordinates can turn into path.
 * **Straight lines**: where ``t_{j-1}`` and ``t_j`` are parallel the normal is undefined; the last
   defined normal is kept (re-orthogonalised to ``t_j``). Before any is defined, the first frame's
   normal is the world axis least aligned with ``t_0``, made orthogonal to it.
@@ -37,9 +51,11 @@ Output bound. Compiled code does not check indices, so what one sample can write
 the bound is checked as well. A sample completes the unit steps ``j`` with
 ``s_prev < j * step <= s_prev + chord``, at most ``floor(chord / step) + 1`` of them. An accepted
 sample is a jump (no chord) or moves the bridged point by its raw displacement ``d``, and its chord
-length is the very ``|d|`` the jump test compared, so it is at most ``max_jump`` exactly, however
-large the coordinates. The only rounding left is in the arc length ``s`` and in ``j * step``, under
-one step in all while ``s`` stays below ``step * 2**50`` (10^12 m of path for a 1 mm step). Hence
+length is the very ``|d|`` the jump test compared with ``min(max_jump, max_speed * dt * time_unit)``,
+so it is at most ``max_jump`` exactly, however large the coordinates and whatever the times (the
+speed rule only ever lowers the threshold). The only rounding left is in the arc length ``s`` and
+in ``j * step``, under one step in all while ``s`` stays below ``step * 2**50`` (10^12 m of path
+for a 1 mm step). Hence
 one sample completes at most ``room = floor(max_jump / step) + 2`` symbols (``+1`` as its chord
 need not start on a step boundary, ``+1`` for rounding), and ``push`` reserves that much.
 
@@ -65,6 +81,9 @@ from .errors import EncodingError
 __all__ = [
     "DEFAULT_STEP",
     "DEFAULT_MAX_JUMP",
+    "DEFAULT_MAX_JUMP_DISTANCE_ONLY",
+    "DEFAULT_MAX_SPEED",
+    "DEFAULT_TIME_UNIT",
     "DEFAULT_MAX_COORDINATE",
     "Grammar",
     "FfEncoder",
@@ -80,8 +99,28 @@ DEFAULT_STEP = 1e-3
 sample; a 1 mm step keeps quantisation angles near 1 mrad, far below the pi/8 DCC19 threshold,
 while a 30-50 mm simulated trial still gives 30-50 symbols and a real trial 150-300."""
 
-DEFAULT_MAX_JUMP = 1e-2
-"""Default jump threshold, metres per sample: 10 mm in 5 ms is 2 m/s, beyond what the arm does."""
+DEFAULT_MAX_JUMP = 0.5
+"""Default hard cap on the displacement of one sample, metres, when the speed rule applies (times
+given): a sample moving further is a jump whatever the time since the last one. 0.5 m leaves a
+10 Hz robot at the 2 m/s ``DEFAULT_MAX_SPEED`` (0.2 m per sample) uncapped, while after a dropout a
+displacement of half a metre is a change of reference, not motion. It also bounds the output: one
+sample completes at most ``floor(max_jump / step) + 2`` symbols (501 for a 1 mm step, as
+0.5 / 0.001 is 499.99... in floats)."""
+
+DEFAULT_MAX_JUMP_DISTANCE_ONLY = 1e-2
+"""Default jump threshold, metres per sample, when only the distance rule applies (no times, or
+``max_speed=None``): 10 mm, the rule before the speed rule, which is 2 m/s at HIRO's 200 Hz."""
+
+DEFAULT_MAX_SPEED = 2.0
+"""Default jump speed, metres per second: a sample whose displacement from the previous accepted
+one is faster than this is a jump. Faster than an arm moves its end effector (the fastest real HIRO
+motion is 0.07 m/s, the HIRO logger's frame change is 11 m/s), and at HIRO's 200 Hz it is exactly
+the old 10 mm per sample (``2.0 * 1e-9 * 5e6 == 0.01`` in floats too), so HIRO grammars do not
+change."""
+
+DEFAULT_TIME_UNIT = 1e-9
+"""Default seconds per unit of the times given: pagstream streams carry int nanoseconds. Float
+seconds need ``time_unit=1.0``."""
 
 DEFAULT_MAX_COORDINATE = 1e5
 """Default workspace bound, metres per coordinate: a sample with ``|x|``, ``|y|`` or ``|z|`` above it
@@ -125,7 +164,9 @@ _MIN_CHORD = 1e-9  # metres; a chord this short has no direction
 
 # Slots of the encoder state arrays shared with the kernel.
 _F_RAW, _F_X, _F_P, _F_T, _F_N, _F_NV, _F_FT, _F_FN, _F_FB, _F_S = 0, 3, 6, 9, 12, 15, 18, 21, 24, 27
-_F_STEP, _F_MAX_JUMP, _F_COS_A, _F_MAX_COORD, _F_DIRS = 28, 29, 30, 31, 32  # parameters, then (3,) per direction
+_F_STEP, _F_MAX_JUMP, _F_COS_A, _F_MAX_COORD, _F_SPEED = 28, 29, 30, 31, 32  # parameters
+_F_DIRS = 33  # then (3,) per direction
+# _F_SPEED: max_speed * time_unit, metres per unit of time; inf when the speed rule is off
 _I_SAMPLES, _I_ACCEPTED, _I_NONFINITE, _I_BACKWARDS, _I_JUMPS, _I_OUT_OF_RANGE = 0, 1, 2, 3, 4, 5
 _I_HAS_T, _I_HAS_X, _I_HAS_TAN, _I_NEXT_J, _I_N_IN = 6, 7, 8, 9, 10
 _I_ADAPTIVE, _I_N_DIRS, _I_USED, _I_FRAMES, _I_STOPS = 11, 12, 13, 14, 15
@@ -157,8 +198,11 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
     """Run samples ``xyz[i]`` (metres) at times ``t[i]`` through the encoder state ``f``/``st``/``tbuf[0]``.
 
     Sequential by construction, so any chunking of the same samples does the same float operations
-    in the same order. Writes symbols and sample indices to ``out[0]``/``out[1]``, their times to
-    ``tbuf[1:]`` and, when ``frames`` has rows, each unit step's frame (t, n, b) to ``frames``.
+    in the same order. A sample is a jump when its raw displacement from the last accepted sample
+    exceeds ``min(max_jump, speed * dt)`` (``speed = f[_F_SPEED]``, metres per unit of ``t``; ``dt``
+    since the last accepted sample, always > 0 as later times only are accepted). Writes symbols and
+    sample indices to ``out[0]``/``out[1]``, their times to ``tbuf[1:]`` and, when ``frames`` has
+    rows, each unit step's frame (t, n, b) to ``frames``.
 
     Memory safety (numba does not check indices): the shapes of every array are checked on entry,
     and before a sample changes any state the kernel checks that the output slots left (in ``out``,
@@ -185,6 +229,7 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
     if n_dirs < 1 or f.shape[0] < _F_DIRS + 3 * n_dirs or (frames.shape[0] > 0 and frames.shape[1] < 9):
         return _ERR_STATE
     step, max_jump, cos_a, max_c = f[_F_STEP], f[_F_MAX_JUMP], f[_F_COS_A], f[_F_MAX_COORD]
+    speed = f[_F_SPEED]
     adaptive = st[_I_ADAPTIVE] != 0
     first = st[_I_N_IN]
     cap = min(out.shape[1], tbuf.shape[0] - 1)  # symbol k goes to out[:, k] and tbuf[k + 1]
@@ -226,7 +271,15 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
             continue
         e0, e1, e2 = x - f[_F_RAW], y - f[_F_RAW + 1], z - f[_F_RAW + 2]  # the raw displacement
         chord = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        if not chord <= max_jump:  # a jump: new reference, no path
+        tp = tbuf[0]
+        if tp >= 0 or tv < 0:  # tv > tp, same sign: the difference cannot overflow an int64
+            dt = float(tv - tp)
+        else:
+            dt = float(tv) - float(tp)
+        reach = speed * dt  # how far the speed rule lets it move (inf when off: dt > 0)
+        if not reach < max_jump:  # the hard cap (also when reach is inf or NaN)
+            reach = max_jump
+        if not chord <= reach:  # a jump: new reference, no path
             st[_I_SAMPLES] += 1
             st[_I_ACCEPTED] += 1
             st[_I_JUMPS] += 1
@@ -237,7 +290,7 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
         # the bridged curve moves by the raw displacement: segment x0 + frac * e, frac in [0, 1]
         x0, x1, x2 = f[_F_X], f[_F_X + 1], f[_F_X + 2]
         s0 = f[_F_S]
-        s1 = s0 + chord  # chord <= max_jump exactly (the output bound)
+        s1 = s0 + chord  # chord <= reach <= max_jump exactly (the output bound)
         if lim <= s1:  # it could complete more steps than there are slots left: stop before it
             st[_I_STOPS] += 1
             break
@@ -367,11 +420,51 @@ def _frozen_empty(dtype) -> Grammar:
 _EMPTY = {_I64: _frozen_empty(np.int64), _F64: _frozen_empty(np.float64)}
 
 
+def _is_number(x) -> bool:
+    return type(x) is float or (isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool))
+
+
+def _speed_per_unit(max_speed: float | None, time_unit: float) -> float:
+    """``max_speed * time_unit`` (metres per unit of the times given), ``inf`` when the rule is off;
+    refuses values that are not positive and finite."""
+    if not (_is_number(time_unit) and 0 < time_unit < math.inf):
+        raise EncodingError(f"time_unit must be a positive number of seconds per unit of time, not {time_unit!r}")
+    if max_speed is None:
+        return math.inf
+    if not (_is_number(max_speed) and 0 < max_speed < math.inf):
+        raise EncodingError(
+            f"max_speed must be a positive finite number of metres per second (None: no speed rule), not {max_speed!r}"
+        )
+    k = float(max_speed) * float(time_unit)
+    if not 0 < k < math.inf:
+        raise EncodingError(f"max_speed * time_unit = {k!r} metres per unit of time is not positive and finite")
+    return k
+
+
 class _Encoder:
     """Shared state machine: cleaning, arc-length resampling, tangents. Subclasses choose the frame.
 
     The state lives in two small arrays that the compiled kernel updates in place, so a push of
     n samples is one kernel call whatever n is.
+
+    Parameters
+    ----------
+    base : int
+        DCC base size (7, 19 or 91 ...).
+    step : float
+        Unit step, metres of arc length.
+    max_jump : float or None
+        Hard cap on one sample's displacement, metres: further is a jump. ``None``: 0.5 m
+        (``DEFAULT_MAX_JUMP``) with the speed rule, 10 mm (``DEFAULT_MAX_JUMP_DISTANCE_ONLY``)
+        without it. Bounds the output: one sample completes at most ``max_jump / step + 2`` symbols.
+    max_speed : float or None
+        Jump speed, metres per second (default 2.0): a sample further than ``max_speed * dt *
+        time_unit`` from the previous accepted one, ``dt`` the time between them, is a jump.
+        ``None`` turns the speed rule off (only ``max_jump``). Positive and finite otherwise.
+    time_unit : float
+        Seconds per unit of the times pushed (default 1e-9: int ns; 1.0 for float seconds).
+    max_coordinate : float
+        Workspace bound, metres per coordinate; samples beyond are dropped (``out_of_range``).
     """
 
     name = ""
@@ -381,21 +474,31 @@ class _Encoder:
         self,
         base: int = 19,
         step: float = DEFAULT_STEP,
-        max_jump: float = DEFAULT_MAX_JUMP,
+        max_jump: float | None = None,
         *,
+        max_speed: float | None = DEFAULT_MAX_SPEED,
+        time_unit: float = DEFAULT_TIME_UNIT,
         max_coordinate: float = DEFAULT_MAX_COORDINATE,
     ):
+        if max_jump is None:
+            max_jump = DEFAULT_MAX_JUMP if max_speed is not None else DEFAULT_MAX_JUMP_DISTANCE_ONLY
         self.base = base
         self.step = step
         self.max_jump = max_jump
+        self.max_speed = max_speed
+        self.time_unit = time_unit
         self.max_coordinate = max_coordinate
         p = p_from_size(int(base))
+        speed = _speed_per_unit(max_speed, time_unit)
         if not (step > 0 and math.isfinite(step)):
             raise EncodingError(f"step must be a positive number of metres, not {step!r}")
         if not (max_jump > 0 and math.isfinite(max_jump)):
             raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
         if max_jump / step > 1e6:
-            raise EncodingError(f"max_jump / step = {max_jump / step:.3g}: more than 10^6 unit steps in one sample")
+            raise EncodingError(
+                f"max_jump / step = {max_jump / step:.3g}: more than 10^6 unit steps in one sample"
+                f" (max_jump = {max_jump:.3g} m; pass a smaller max_jump for so small a step)"
+            )
         if not (max_coordinate > 0 and math.isfinite(max_coordinate)):
             raise EncodingError(f"max_coordinate must be a positive number of metres, not {max_coordinate!r}")
         if math.ulp(max_coordinate) > step / 100:
@@ -406,10 +509,11 @@ class _Encoder:
         self._p = p
         dirs = dcc_base(p)[1:]
         self._params = np.concatenate(
-            [[float(step), float(max_jump), math.cos(_alpha(p)), float(max_coordinate)], dirs.ravel()]
+            [[float(step), float(max_jump), math.cos(_alpha(p)), float(max_coordinate), speed], dirs.ravel()]
         )
         # most symbols one sample can complete (module docstring, "Output bound"): its chord is at
-        # most max_jump (longer ones are bridged), so floor(max_jump / step) + 1, + 1 for rounding
+        # most max_jump (longer ones are bridged, whatever the speed rule says), so
+        # floor(max_jump / step) + 1, + 1 for rounding
         self._room = int(max_jump // step) + 2
         self._n_dirs = dirs.shape[0]
         self._frames: list[np.ndarray] | None = None
@@ -437,8 +541,11 @@ class _Encoder:
     def push(self, t, xyz) -> Grammar:
         """Feed one sample (``t`` scalar, ``xyz`` shape (3,)) or a chunk (shapes (n,), (n, 3)).
 
-        Returns the symbols completed by this input. Positions in metres; ``t`` in any monotonic
-        unit (int ns in pagstream streams). Times come back as int64 or float64.
+        Returns the symbols completed by this input. Positions in metres; ``t`` in units of
+        ``time_unit`` seconds (int ns in pagstream streams by default; float seconds need
+        ``time_unit=1.0``): the jump speed rule divides displacements by the time between samples,
+        so sample indices are not times here (pass ``max_speed=None`` to push indices). Times come
+        back as int64 or float64.
         """
         if (
             type(xyz) is np.ndarray
@@ -531,7 +638,7 @@ class _Encoder:
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(base={self.base}, step={self.step}, max_jump={self.max_jump},"
-            f" max_coordinate={self.max_coordinate})"
+            f" max_speed={self.max_speed}, time_unit={self.time_unit}, max_coordinate={self.max_coordinate})"
         )
 
 
@@ -541,7 +648,7 @@ class FfEncoder(_Encoder):
     >>> import numpy as np
     >>> line = np.c_[np.linspace(0, 0.01, 101), np.zeros(101), np.zeros(101)]
     >>> enc = FfEncoder(base=19, step=0.001)
-    >>> g = enc.push(np.arange(101), line)
+    >>> g = enc.push(np.arange(101) * 5_000_000, line)  # int ns, 5 ms apart
     >>> g.symbol.tolist() == [1] * 9  # 10 unit steps, 9 symbols, all "t" (straight on)
     True
     """
@@ -559,7 +666,7 @@ class AffEncoder(_Encoder):
 
     >>> import numpy as np
     >>> line = np.c_[np.zeros(101), np.linspace(0, 0.01, 101), np.zeros(101)]
-    >>> AffEncoder(base=19, step=0.001).push(np.arange(101), line).symbol.tolist() == [1] * 9
+    >>> AffEncoder(base=19, step=0.001).push(np.arange(101) * 5_000_000, line).symbol.tolist() == [1] * 9
     True
     """
 
@@ -574,15 +681,22 @@ def make_encoder(
     encoder: str = "aff",
     base: int = 19,
     step: float = DEFAULT_STEP,
-    max_jump: float = DEFAULT_MAX_JUMP,
+    max_jump: float | None = None,
     *,
+    max_speed: float | None = DEFAULT_MAX_SPEED,
+    time_unit: float = DEFAULT_TIME_UNIT,
     max_coordinate: float = DEFAULT_MAX_COORDINATE,
 ) -> FfEncoder | AffEncoder:
-    """A fresh streaming encoder by name (``"ff"`` or ``"aff"``, any case)."""
+    """A fresh streaming encoder by name (``"ff"`` or ``"aff"``, any case); parameters as in ``FfEncoder``.
+
+    It expects times in units of ``time_unit`` seconds (int ns by default) for the jump speed rule.
+    """
     cls = _ENCODERS.get(str(encoder).lower())
     if cls is None:
         raise EncodingError(f"encoder must be 'ff' or 'aff', not {encoder!r}")
-    return cls(base=base, step=step, max_jump=max_jump, max_coordinate=max_coordinate)
+    return cls(
+        base=base, step=step, max_jump=max_jump, max_speed=max_speed, time_unit=time_unit, max_coordinate=max_coordinate
+    )
 
 
 def encode(
@@ -592,20 +706,41 @@ def encode(
     step: float = DEFAULT_STEP,
     *,
     t=None,
-    max_jump: float = DEFAULT_MAX_JUMP,
+    max_jump: float | None = None,
+    max_speed: float | None = DEFAULT_MAX_SPEED,
+    time_unit: float = DEFAULT_TIME_UNIT,
     max_coordinate: float = DEFAULT_MAX_COORDINATE,
 ) -> Grammar:
     """Encode a whole position curve (metres, shape (n, 3)) into its action grammar.
 
     This is, by definition, one streaming ``push`` of every sample followed by ``flush``; any
-    chunking of the same samples gives the same symbols. ``t`` (shape (n,)) enables the
-    duplicate/backwards-time filter and fills ``Grammar.time``; without it times are sample indices.
+    chunking of the same samples gives the same symbols. ``t`` (shape (n,), in units of
+    ``time_unit`` seconds: int ns by default, ``time_unit=1.0`` for float seconds) enables the
+    duplicate/backwards-time filter, fills ``Grammar.time`` and the jump speed rule: a sample
+    further than ``min(max_jump, max_speed * dt * time_unit)`` metres from the previous accepted one
+    is a jump (bridged, no path), ``max_jump`` defaulting to 0.5 m.
+
+    Without ``t`` times are sample indices and the rate is unknown, so the speed rule cannot apply:
+    only ``max_jump`` does, a distance per sample, defaulting to 10 mm
+    (``DEFAULT_MAX_JUMP_DISTANCE_ONLY``, 2 m/s at 200 Hz but only 0.1 m/s at 10 Hz: pass ``t``, or
+    a ``max_jump`` fitting the rate). ``max_speed`` and ``time_unit`` are then checked but unused;
+    ``max_speed=None`` gives the same distance-only rule with times.
     Samples with a coordinate beyond ``max_coordinate`` metres are dropped (``out_of_range``).
     """
     xyz = np.asarray(xyz, dtype=float)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise EncodingError(f"xyz must have shape (n, 3), not {xyz.shape}")
-    enc = make_encoder(encoder, base, step, max_jump, max_coordinate=max_coordinate)
+    if t is None:
+        _speed_per_unit(max_speed, time_unit)  # unused, but bad values are refused all the same
+    enc = make_encoder(
+        encoder,
+        base,
+        step,
+        max_jump,
+        max_speed=None if t is None else max_speed,
+        time_unit=time_unit,
+        max_coordinate=max_coordinate,
+    )
     times = np.arange(xyz.shape[0], dtype=np.int64) if t is None else np.asarray(t)
     return Grammar.concat([enc.push(times, xyz), enc.flush()])
 
@@ -621,17 +756,31 @@ def frenet_frames(
     xyz,
     step: float = DEFAULT_STEP,
     *,
-    max_jump: float = DEFAULT_MAX_JUMP,
+    t=None,
+    max_jump: float | None = None,
+    max_speed: float | None = DEFAULT_MAX_SPEED,
+    time_unit: float = DEFAULT_TIME_UNIT,
     max_coordinate: float = DEFAULT_MAX_COORDINATE,
 ):
     """Discrete Frenet frames of a curve (metres) resampled every ``step`` metres of arc length.
 
     Returns ``(t, n, b)``, each of shape (m, 3): one orthonormal frame per unit step, computed by
-    the same kernel the FF encoder uses (so these are the frames its symbols refer to).
+    the same kernel the FF encoder uses (so these are the frames its symbols refer to). Jumps and
+    the times ``t`` (keyword, sample times) as in ``encode``: without ``t`` only ``max_jump``
+    applies (default 10 mm per sample), with it the speed rule too (``max_jump`` default 0.5 m).
     """
     xyz = np.asarray(xyz, dtype=float)
-    enc = FfEncoder(base=19, step=step, max_jump=max_jump, max_coordinate=max_coordinate)
+    if t is None:
+        _speed_per_unit(max_speed, time_unit)  # unused, but bad values are refused all the same
+    enc = FfEncoder(
+        base=19,
+        step=step,
+        max_jump=max_jump,
+        max_speed=None if t is None else max_speed,
+        time_unit=time_unit,
+        max_coordinate=max_coordinate,
+    )
     enc._frames = []
-    enc.push(np.arange(xyz.shape[0], dtype=np.int64), xyz)
+    enc.push(np.arange(xyz.shape[0], dtype=np.int64) if t is None else np.asarray(t), xyz)
     frames = np.concatenate(enc._frames) if enc._frames else np.empty((0, 9))
     return frames[:, 0:3], frames[:, 3:6], frames[:, 6:9]

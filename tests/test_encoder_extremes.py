@@ -2,8 +2,9 @@
 
 The compiled kernel does not check indices, so one sample completing more unit steps than the
 output room would write out of bounds (a sample at x = 1e17 used to abort the process). These
-tests check the documented bound (at most ``floor(max_jump / step) + 2`` symbols per sample), that
-rejected samples are counted and act as if absent, and that streaming still equals batch.
+tests check the documented bound (at most ``floor(max_jump / step) + 2`` symbols per sample, whatever
+the jump speed rule and the times), that rejected samples are counted and act as if absent, and that
+streaming still equals batch.
 """
 
 import math
@@ -25,6 +26,11 @@ from .conftest import ROOT
 I64 = np.iinfo(np.int64)
 EXTREMES = [1e300, -1e300, 1e17, -1e17, 1e15, -1e15, 1e6, 1.0000001e5, 5e-324, -5e-324, 1e-310, 0.0, 1e5, -1e5]
 TIME_KINDS = ["int", "int_max", "int_min", "float", "float_huge", "float_tiny"]
+T5 = 5_000_000  # 200 Hz in int ns, the encoder's default time unit
+# seconds per unit that make each kind of times 5 ms apart (None: not representable, speed rule off)
+KIND_UNITS = {"int": 1e-9, "int_max": 5e-3, "int_min": 5e-3, "float": 1.0, "float_huge": None, "float_tiny": None}
+SPEEDS = [None, 2.0, 0.05, 1e3]
+UNITS = [1e-9, 5e-3, 1.0, 1e-306]
 
 
 def room(step: float, max_jump: float = DEFAULT_MAX_JUMP) -> int:
@@ -92,19 +98,26 @@ def expected_rejects(t, xyz, max_coordinate=DEFAULT_MAX_COORDINATE):
 
 @pytest.mark.parametrize("encoder", ["ff", "aff"])
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=extreme_streams(), base=st.sampled_from([7, 19, 91]), step=st.sampled_from([2e-4, 1e-3, 3e-3]))
-def test_extremes_are_bounded_counted_and_stream_like_batch(encoder, data, base, step):
+@given(
+    data=extreme_streams(),
+    base=st.sampled_from([7, 19, 91]),
+    step=st.sampled_from([2e-4, 1e-3, 3e-3]),
+    speed=st.sampled_from(SPEEDS),
+    unit=st.sampled_from(UNITS),
+)
+def test_extremes_are_bounded_counted_and_stream_like_batch(encoder, data, base, step, speed, unit):
     t, xyz, bounds = data
-    whole = encode(xyz, encoder, base, step, t=t)
-    assert per_sample_max(whole) <= room(step)
+    kw = {"max_speed": speed, "time_unit": unit}
+    whole = encode(xyz, encoder, base, step, t=t, **kw)
+    assert per_sample_max(whole) <= room(step, make_encoder(encoder, base, step, **kw).max_jump)
     # chunked streaming equals batch, and so does one sample at a time
-    enc = make_encoder(encoder, base, step)
+    enc = make_encoder(encoder, base, step, **kw)
     parts = [enc.push(t[lo:hi], xyz[lo:hi]) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
     for p in parts:
         assert per_sample_max(p) <= room(step)
     stats = enc.stats
     assert_same(Grammar.concat(parts + [enc.flush()]), whole)
-    one = make_encoder(encoder, base, step)
+    one = make_encoder(encoder, base, step, **kw)
     singles = [one.push(t[i], xyz[i]) for i in range(len(t))]
     assert max(p.symbol.size for p in singles) <= room(step)
     assert one.stats == stats
@@ -115,7 +128,7 @@ def test_extremes_are_bounded_counted_and_stream_like_batch(encoder, data, base,
     assert stats["nonfinite"] == nonfinite.sum() and stats["out_of_range"] == out_of_range.sum()
     assert stats["accepted"] + stats["nonfinite"] + stats["out_of_range"] + stats["backwards"] == len(t)
     kept = np.flatnonzero(~nonfinite & ~out_of_range)
-    clean = encode(xyz[kept], encoder, base, step, t=t[kept])
+    clean = encode(xyz[kept], encoder, base, step, t=t[kept], **kw)
     assert np.array_equal(whole.symbol, clean.symbol) and np.array_equal(whole.time, clean.time)
     assert np.array_equal(whole.sample, kept[clean.sample])
 
@@ -130,7 +143,7 @@ def test_one_absurd_pose_in_a_real_looking_walk(encoder, huge):
     bad[1000] = [huge, 0.1, 0.3]
     bad[1001] = [huge + 7.3, 2.1, -5.0]
     enc = make_encoder(encoder, 19)
-    got = [enc.push(i, bad[i]) for i in range(len(bad))]
+    got = [enc.push(i * T5, bad[i]) for i in range(len(bad))]
     assert max(g.symbol.size for g in got) <= room(1e-3)
     assert enc.stats["out_of_range"] == 2 and enc.stats["jumps"] == 0
     ref = encode(np.delete(xyz, [1000, 1001], axis=0), encoder, 19)
@@ -143,12 +156,12 @@ def test_alternating_huge_jumps(encoder):
     far = np.zeros((n, 3))
     far[1::2, 0] = 1e17  # 0, 1e17, 0, 1e17 ...: every far sample is out of range
     enc = make_encoder(encoder, 19)
-    g = Grammar.concat([enc.push(np.arange(n), far), enc.flush()])
+    g = Grammar.concat([enc.push(np.arange(n) * T5, far), enc.flush()])
     assert g.symbol.size == 0 and enc.run_stats["out_of_range"] == n // 2 and enc.run_stats["jumps"] == 0
     near = np.zeros((n, 3))
     near[1::2, 0] = DEFAULT_MAX_COORDINATE  # the same inside the bound: every sample is a jump, no path
     enc = make_encoder(encoder, 19)
-    g = Grammar.concat([enc.push(np.arange(n), near), enc.flush()])
+    g = Grammar.concat([enc.push(np.arange(n) * T5, near), enc.flush()])
     assert g.symbol.size == 0 and enc.run_stats["jumps"] == n - 1 and enc.run_stats["out_of_range"] == 0
 
 
@@ -165,16 +178,17 @@ def test_frame_changes_far_away_are_bridged_exactly(encoder, offset):
     shifted = walk.copy()
     shifted[(np.arange(3000) // 300) % 2 == 1] += offset
     enc = make_encoder(encoder, 19)
-    g = Grammar.concat([enc.push(np.arange(3000), shifted), enc.flush()])
+    g = Grammar.concat([enc.push(np.arange(3000) * T5, shifted), enc.flush()])
     assert enc.run_stats["jumps"] == 9
-    assert_same(g, encode(walk, encoder, 19))
+    assert_same(g, encode(walk, encoder, 19, t=np.arange(3000) * T5))
+    assert np.array_equal(g.symbol, encode(shifted, encoder, 19).symbol)  # without times: 10 mm per sample
 
 
 def test_coordinates_at_the_bound_and_subnormals():
     edge = DEFAULT_MAX_COORDINATE
     xyz = np.array([[edge, -edge, edge], [np.nextafter(edge, np.inf), 0, 0], [5e-324, -5e-324, 0.0], [0, 0, 1e-310]])
     enc = make_encoder("ff", 19)
-    enc.push(np.arange(4), xyz)
+    enc.push(np.arange(4) * T5, xyz)
     assert enc.stats["out_of_range"] == 1 and enc.stats["accepted"] == 3 and enc.stats["jumps"] == 1
 
 
@@ -183,11 +197,14 @@ def test_extreme_times(kind):
     rng = np.random.default_rng(1)
     xyz = np.cumsum(rng.normal(0, 3e-4, (500, 3)), axis=0)
     t = times(kind, 500)
-    g = encode(xyz, "aff", 19, t=t)
+    unit = KIND_UNITS[kind]
+    kw = {"max_speed": None} if unit is None else {"time_unit": unit}
+    g = encode(xyz, "aff", 19, t=t, **kw)
     assert g.symbol.size > 20 and np.array_equal(g.time, t[g.sample])
+    assert np.array_equal(g.symbol, encode(xyz, "aff", 19).symbol)  # 5 ms apart: as without times
     t2 = t.copy()
     t2[250:] = t2[249]  # stuck at the last time (int64 max, 1.7e308...): everything after is a duplicate
-    enc = make_encoder("aff", 19)
+    enc = make_encoder("aff", 19, **kw)
     enc.push(t2, xyz)
     assert enc.stats["backwards"] == 250
 
@@ -205,14 +222,15 @@ def test_bad_max_coordinate_is_refused():
             make_encoder("ff", 19, max_coordinate=bad)
     with pytest.raises(EncodingError, match="float spacing"):
         make_encoder("ff", 19, 1e-3, max_coordinate=1e12)  # spacing 1.2e-4 m: a tenth of the step
-    assert make_encoder("ff", 19, 1e-8).max_coordinate == DEFAULT_MAX_COORDINATE  # the smallest step allowed
+    smallest = make_encoder("ff", 19, 1e-8, 1e-2)  # the smallest step allowed (max_jump / step <= 10^6)
+    assert smallest.max_coordinate == DEFAULT_MAX_COORDINATE
 
 
 @pytest.mark.parametrize("encoder", ["ff", "aff"])
 def test_kernel_stops_before_a_sample_that_does_not_fit(encoder):
     # the check that makes memory safety independent of the bound: with output room for 3 symbols,
     # a sample completing ~20 steps must be left wholly unprocessed, and resuming gives batch output
-    enc = make_encoder(encoder, 19, 1e-3, 0.05)
+    enc = make_encoder(encoder, 19, 1e-3, 0.05, max_speed=None)  # distance only: sample 3 is no jump
     xyz = np.array([[0, 0, 0], [0.001, 0, 0], [0.0015, 0.0005, 0], [0.02, 0.01, 0.004], [0.03, 0.01, 0]])
     ts = np.arange(5, dtype=np.int64)
     out, tbuf = np.zeros((2, 3), np.int64), np.zeros(4, np.int64)
@@ -242,7 +260,7 @@ def test_kernel_refuses_malformed_buffers():
 def test_a_broken_bound_is_refused_not_written():
     # simulate a wrong bound (room 0): a 0.2 m sample needs ~200 slots; the push must refuse it
     # cleanly (state intact) after growing a little, never write out of bounds or grow forever
-    enc = make_encoder("ff", 19, 1e-3, 0.5)
+    enc = make_encoder("ff", 19, 1e-3, 0.5, max_speed=None)  # distance only: 0.2 m is no jump
     enc.push(np.arange(3), np.array([[0, 0, 0], [0.001, 0, 0], [0.002, 0, 0]]))
     before = enc.stats
     enc._room = 0
@@ -266,15 +284,16 @@ EXTREME_SCRIPT = textwrap.dedent(
             bad[1001] = [huge + 7.3, 2.1, -5.0]
             bad[1500::7, 0] = huge
             enc = make_encoder(enc_name, 19)
-            one = [enc.push(i, bad[i]) for i in range(len(bad))]
-            assert max(g.symbol.size for g in one) <= 12
-            whole = encode(bad, enc_name, 19)
+            one = [enc.push(i * 5_000_000, bad[i]) for i in range(len(bad))]
+            assert max(g.symbol.size for g in one) <= 12  # 5 ms at 2 m/s: at most 10 mm, 12 symbols
+            whole = encode(bad, enc_name, 19, t=np.arange(len(bad)) * 5_000_000)
             assert np.array_equal(Grammar.concat(one).symbol, whole.symbol)
         alt = np.zeros((4001, 3))
         alt[1::2] = 1e17
         assert encode(alt, enc_name, 19).symbol.size == 0
         t = np.iinfo(np.int64).max - 2000 + np.arange(2001)
         encode(np.r_[walk, [[1e17, 0, 0]]], enc_name, 19, t=t)
+        encode(np.r_[walk, [[1e17, 0, 0]]], enc_name, 19, t=t, time_unit=5e-3)  # moving, not all jumps
         encode(np.r_[walk, [[1e300, 0, 0]]], enc_name, 19, t=np.linspace(1e300, 1e301, 2001))
     print("ok")
     """

@@ -4,6 +4,12 @@ import pytest
 from pagstream import AffEncoder, EncodingError, FfEncoder, Grammar, dcc_base, encode, frenet_frames
 
 ENCODERS = ["ff", "aff"]
+T5 = 5_000_000  # HIRO's sample period, int ns (the encoder's default time unit)
+
+
+def ns(n: int) -> np.ndarray:
+    """Times of n samples at 200 Hz, int ns: what a stream gives the encoder (not sample indices)."""
+    return np.arange(n, dtype=np.int64) * T5
 
 
 def square(side=1.0, n=400):
@@ -103,7 +109,7 @@ def test_nonfinite_samples_are_dropped_and_counted(encoder):
     bad[[10, 500, 501, 2000]] = [np.nan, 0, 0]
     bad[700] = [np.inf, 1, 1]
     enc = FfEncoder() if encoder == "ff" else AffEncoder()
-    g = Grammar.concat([enc.push(np.arange(len(bad)), bad), enc.flush()])
+    g = Grammar.concat([enc.push(ns(len(bad)), bad), enc.flush()])
     assert enc.run_stats["nonfinite"] == 5
     clean = np.delete(c, [10, 500, 501, 2000, 700], axis=0)
     assert np.array_equal(g.symbol, encode(clean, encoder).symbol)
@@ -131,9 +137,11 @@ def test_one_sample_jump_is_bridged_not_encoded(encoder):
     jumped = c.copy()
     jumped[1200:] += [0.002, -0.01, 0.055]  # ~56 mm logger frame change, as in the real trials
     enc = FfEncoder() if encoder == "ff" else AffEncoder()
-    g = Grammar.concat([enc.push(np.arange(len(c)), jumped), enc.flush()])
-    assert enc.run_stats["jumps"] == 1
+    g = Grammar.concat([enc.push(ns(len(c)), jumped), enc.flush()])
+    assert enc.run_stats["jumps"] == 1  # 56 mm in 5 ms is 11 m/s, beyond max_speed
     assert np.array_equal(g.symbol, encode(c, encoder).symbol)
+    # without times only max_jump applies, 10 mm per sample by default: bridged as well
+    assert np.array_equal(encode(jumped, encoder).symbol, encode(c, encoder).symbol)
     # a lower threshold makes ordinary motion count as jumps: the parameter is honoured
     assert encode(c, encoder, max_jump=1e-5).symbol.size == 0
 
