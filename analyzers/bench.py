@@ -186,7 +186,7 @@ def bench_rolling(runs: list, quick: bool = False) -> dict[str, Any]:
     models = load_models()
     encoder, base, step, speed = encoding(None, models)
     sub = runs[: 40 if quick else len(runs)]
-    grammars = [r.encode(encoder, base, step) for r in sub]
+    grammars = [r.encode(encoder, base, step, max_speed=speed) for r in sub]
     rc = RollingClassifier.from_models(models)
 
     def annotate() -> None:
@@ -195,7 +195,7 @@ def bench_rolling(runs: list, quick: bool = False) -> dict[str, Any]:
                 rc.push(s, t)
             rc.flush()
 
-    t_enc = best_time(lambda: [r.encode(encoder, base, step) for r in sub], 2 if quick else 3, 0.2)
+    t_enc = best_time(lambda: [r.encode(encoder, base, step, max_speed=speed) for r in sub], 2 if quick else 3, 0.2)
     t_rc = best_time(annotate, 1, 0.0)
     n = sum(g.symbol.size for g in grammars)
     return {

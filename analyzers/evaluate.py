@@ -18,7 +18,7 @@ from sklearn.svm import SVC, LinearSVC
 
 from pagstream.classifiers import RollingClassifier
 from pagstream.dataset import EXTRAS, LabelledRun, dedupe_runs, feature_matrix, task_samples
-from pagstream.encoders import DEFAULT_STEP
+from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
 from pagstream.errors import InputError
 from pagstream.features import SymbolAligner
 from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
@@ -68,7 +68,8 @@ def label_runs(
     max_speed: float | None = None,
 ) -> list[LabelledRun]:
     """Runs with their grammars; runs with identical trajectories kept once."""
-    return dedupe_runs([LabelledRun(r, r.encode(encoder, base, step, max_speed=max_speed), step) for r in runs])
+    speed = DEFAULT_MAX_SPEED if max_speed is None else max_speed
+    return dedupe_runs([LabelledRun(r, r.encode(encoder, base, step, max_speed=speed), step) for r in runs])
 
 
 def load_labelled(
@@ -321,7 +322,7 @@ def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, thresh
     """One run through the pipeline with the rolling classifier: frame accuracy, transition
     delays, final call, lead or false alarm."""
     run = lr.run
-    speed = model.robot_task.max_speed if model.robot_task is not None else None
+    speed = model.robot_task.max_speed if model.robot_task is not None else DEFAULT_MAX_SPEED
     res = analyze_run(run, RobotPipeline(model.encoder.lower(), model.base, model.step, max_speed=speed, classifier=rc))
     seq = [a.behavior for a in res.annotations]
     times = [a.t_ns for a in res.annotations]

@@ -31,7 +31,7 @@ from typing import Any
 from pagstream import records as rec
 from pagstream.classifiers import RollingClassifier
 from pagstream.dcc import dcc_names, p_from_size
-from pagstream.encoders import DEFAULT_STEP
+from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
 from pagstream.errors import DecodeError, UsageError
 from pagstream.pipeline import Event, Fault, RobotPipeline
 
@@ -77,7 +77,7 @@ class Analyzer:
         encoder: str = "aff",
         base: int = 19,
         step: float = DEFAULT_STEP,
-        max_speed: float | None = None,
+        max_speed: float | None = DEFAULT_MAX_SPEED,
         models: dict | None = None,
         emit: Callable[[str, str, bytes, int, Any], None] | None = None,
         record: Callable[[str, bytes, int], None] | None = None,

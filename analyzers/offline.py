@@ -10,14 +10,13 @@ from pathlib import Path
 
 from pagstream import records as rec
 from pagstream.classifiers import RollingClassifier
-from pagstream.encoders import DEFAULT_STEP, Grammar
+from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar
 from pagstream.errors import OutputError
 from pagstream.options import Encoding
 from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
 from pagstream.recorders.mcap_io import McapRecordWriter, iter_messages, read_metadata
 from pagstream.recorders.sources import read_runs
 from pagstream.run import Run, segment_grammar
-from pagstream.task import DEFAULT_MAX_SPEED
 
 __all__ = [
     "AnalyzedRun",

@@ -8,8 +8,7 @@ import math
 import sys
 from typing import NamedTuple
 
-from .encoders import DEFAULT_STEP
-from .task import DEFAULT_MAX_SPEED
+from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
 
 __all__ = ["recordings", "encoder", "models", "ros", "zenoh", "rerun", "deprecated", "encoding", "Encoding"]
 

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_JUMP, DEFAULT_STEP, Grammar, make_encoder
+from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar, make_encoder
 from .records import Annotation, Outcome, Pose, PoseBatch, Symbol, Transition, Wrench
 from .run import Run
 
@@ -69,10 +69,11 @@ class RobotPipeline:
     base : {7, 19, 91}
     step : float
         Unit step of arc length, metres.
-    max_jump : float
-        A sample further than this from the previous one (metres) is a change of reference, bridged.
+    max_jump : float or None
+        Hard cap (metres per sample) of the jump rule; None: the encoder's default.
     max_speed : float or None
-        The same as a speed (m/s), applied with the time between samples.
+        A sample moving faster than this (m/s) from the one before is a change of reference, not
+        motion: bridged and counted (``jump``). None: distance rule only.
     classifier : RollingClassifier or None
         Annotates after every symbol when given.
     max_gap_s, max_ahead_s : float
@@ -85,8 +86,8 @@ class RobotPipeline:
         base: int = 19,
         step: float = DEFAULT_STEP,
         *,
-        max_jump: float = DEFAULT_MAX_JUMP,
-        max_speed: float | None = None,
+        max_jump: float | None = None,
+        max_speed: float | None = DEFAULT_MAX_SPEED,
         classifier: RollingClassifier | None = None,
         max_gap_s: float = 60.0,
         max_ahead_s: float = 3600.0,
@@ -99,7 +100,7 @@ class RobotPipeline:
         self.classifier = classifier
         self.max_gap_s = max_gap_s
         self.max_ahead_s = max_ahead_s
-        self._enc = make_encoder(encoder, base, step, max_jump)
+        self._enc = make_encoder(encoder, base, step, max_jump, max_speed=max_speed)
         self._name = self._enc.name
         self._gap = int(max_gap_s * 1e9)
         self._ahead = int(max_ahead_s * 1e9)

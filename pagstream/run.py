@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .encoders import DEFAULT_MAX_JUMP, DEFAULT_STEP, Grammar, encode
+from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar, encode
 from .errors import InputError
 from .records import Outcome, Pose, PoseBatch, Transition, Wrench
 
@@ -54,12 +54,12 @@ class Run:
         encoder: str = "aff",
         base: int = 19,
         step: float = DEFAULT_STEP,
-        max_jump: float = DEFAULT_MAX_JUMP,
-        max_speed: float | None = None,
+        max_jump: float | None = None,
+        max_speed: float | None = DEFAULT_MAX_SPEED,
     ) -> Grammar:
         """The grammar of the whole run, with symbol times in ns (``max_speed``: the jump threshold
         in m/s, applied with the time between samples)."""
-        return encode(self.xyz, encoder, base, step, t=self.t, max_jump=max_jump)
+        return encode(self.xyz, encoder, base, step, t=self.t, max_jump=max_jump, max_speed=max_speed)
 
 
 def quaternion_from_rpy(roll, pitch, yaw) -> np.ndarray:

@@ -15,17 +15,15 @@ from typing import Any
 
 import numpy as np
 
+from .encoders import DEFAULT_MAX_SPEED
 from .errors import ModelError
 from .run import Run, behavior_at
 
-__all__ = ["Task", "choose_step", "choose_max_speed", "nice_step", "TARGET_SYMBOLS_PER_SEGMENT", "DEFAULT_MAX_SPEED"]
+__all__ = ["Task", "choose_step", "choose_max_speed", "nice_step", "TARGET_SYMBOLS_PER_SEGMENT"]
 
 TARGET_SYMBOLS_PER_SEGMENT = 30
 """The unit step chosen from data gives about this many symbols to the median behavior segment
 (HIRO: median segment path 30 mm, so 1 mm)."""
-DEFAULT_MAX_SPEED = 2.0
-"""Jump threshold, m/s, when nothing better is known (2 m/s: beyond what an arm does in contact
-tasks; at HIRO's 200 Hz, 10 mm per sample)."""
 
 
 def nice_step(x: float) -> float:
