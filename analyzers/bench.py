@@ -65,7 +65,7 @@ def bench_encoders(curves: list[np.ndarray], base: int = 19, quick: bool = False
         res[f"{name}_batch_vs_floor"] = floor / t
 
         def chunked(c: np.ndarray, n: str = name, size: int = 64) -> None:
-            enc = make_encoder(n, base)
+            enc = make_encoder(n, base, max_speed=None)  # times are sample indices: distance rule, as batch
             ts = np.arange(c.shape[0], dtype=np.int64)
             for i in range(0, c.shape[0], size):
                 enc.push(ts[i : i + size], c[i : i + size])
@@ -81,7 +81,7 @@ def bench_encoders(curves: list[np.ndarray], base: int = 19, quick: bool = False
 
         def single(n: str = name) -> None:
             for c in sub:
-                enc = make_encoder(n, base)
+                enc = make_encoder(n, base, max_speed=None)  # times are sample indices: distance rule, as batch
                 for i in range(c.shape[0]):
                     enc.push(i, c[i])
                 enc.flush()
