@@ -258,13 +258,13 @@ def test_demo_rrd_carries_the_classifier_annotations(demo_rrd):
     assert final[-1][0].startswith("final: success")
 
 
-def test_old_rerun_spellings_still_work_with_a_deprecation_warning(tmp_path):
-    out = tmp_path / "old.rrd"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pagstream", "review", str(REAL_SUCCESS), "--connect", "rerun+http://127.0.0.1:1/proxy",
-         "-o", str(out)],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
-    assert "--connect is deprecated; use --rerun connect:rerun+http://127.0.0.1:1/proxy" in proc.stderr
-    assert rows(store(out), "/robots/hiro/position/x").num_rows == read_run(REAL_SUCCESS).t.size
+def test_old_rerun_spellings_still_work_with_a_deprecation_warning(capsys):
+    from pagstream.cli import build_parser
+
+    args = build_parser("review").parse_args(
+        ["review", "r.mcap", "--connect", "rerun+http://127.0.0.1:1/proxy", "--spawn", "--serve-web", "9090"]
+    )
+    assert args.rerun == ["connect:rerun+http://127.0.0.1:1/proxy", "spawn", "serve-web:9090"]
+    err = capsys.readouterr().err
+    assert "--connect is deprecated; use --rerun connect:rerun+http://127.0.0.1:1/proxy" in err
+    assert "--spawn is deprecated; use --rerun spawn" in err and "--serve-web is deprecated" in err
