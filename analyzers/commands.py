@@ -8,13 +8,15 @@ runner imports what only it needs.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
 
 from pagstream import options
-from pagstream.errors import PagstreamError, UsageError
+from pagstream.errors import InputError, OutputError, PagstreamError, UsageError
 from pagstream.recordings import FOLDER as BUNDLED
 
 __all__ = ["register"]
@@ -41,6 +43,54 @@ def _ros(a: argparse.Namespace):
     return RosOptions.from_args(a)
 
 
+def _writable(path: str) -> None:
+    """OutputError naming ``path`` now, before the work, when that file could not be written."""
+    from pagstream.recorders.outputs import check_file
+
+    check_file(path)
+
+
+def _whole_rrd(path: str) -> bool:
+    """Whether a .rrd file ends with Rerun's footer (the SDK writes files in a thread of its own and
+    only logs a failure such as a full disk)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, os.path.getsize(path) - 12))
+            return f.read()[:8] == b"RRF2FOOT"
+    except OSError:
+        return False
+
+
+@contextlib.contextmanager
+def _rrd_files(targets: list):
+    """The Rerun targets with every ``save`` file checked now and written under a hidden name, which
+    takes the file's place once Rerun has finished it whole (OutputError naming it if not: a file
+    already there is kept)."""
+    from pagstream.recorders.outputs import output_error, partial_name
+
+    from .rerun_sink import RerunTarget
+
+    hidden = {}
+    for t in targets:
+        if t.kind == "save":
+            _writable(t.arg)
+            hidden[t.arg] = str(partial_name(t.arg))
+    try:
+        yield [RerunTarget("save", hidden[t.arg]) if t.kind == "save" else t for t in targets]
+        for final, tmp in hidden.items():
+            if not _whole_rrd(tmp):
+                kept = "the file already there is kept" if os.path.exists(final) else "nothing written"
+                raise OutputError(f"{final}: Rerun could not write the whole file (see its message above; {kept})")
+            try:
+                os.replace(tmp, final)
+            except OSError as err:
+                raise output_error(final, err) from None
+    finally:
+        for tmp in hidden.values():
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+
 # -- demo, review, encode -----------------------------------------------------------------------
 def demo(a: argparse.Namespace) -> int:
     import numpy as np
@@ -50,11 +100,11 @@ def demo(a: argparse.Namespace) -> int:
 
     models = _models(a.model if a.model is not None else [])
     enc = options.encoding(a, models)
-    targets = [RerunTarget("save", a.output)]
-    rep = log_review(
-        _paths([a.recordings]), targets=targets, encoding=enc, recording_id="pagstream-demo", models=models,
-        strict=a.strict,
-    )  # fmt: skip
+    paths = _paths([a.recordings])
+    with _rrd_files([RerunTarget("save", a.output)]) as targets:
+        rep = log_review(
+            paths, targets=targets, encoding=enc, recording_id="pagstream-demo", models=models, strict=a.strict,
+        )  # fmt: skip
     base, step = enc.base, enc.step
     print(f"{len(rep.runs)} bundled runs, {rep.runs[0].encoder}/DCC{base}, step {step * 1000:g} mm, rolling classifier")
     print(
@@ -109,7 +159,8 @@ def review(a: argparse.Namespace) -> int:
         targets = [RerunTarget("save", "pagstream-review.rrd")]
     models = _models(a.model)
     enc = options.encoding(a, models)
-    rep = log_review(paths, targets=targets, encoding=enc, models=models, ros=_ros(a), strict=a.strict)
+    with _rrd_files(targets) as hidden:
+        rep = log_review(paths, targets=hidden, encoding=enc, models=models, ros=_ros(a), strict=a.strict)
     said = {"save": "wrote {}", "connect": "sent to {}", "spawn": "sent to the spawned viewer"}
     where = [said[t.kind].format(t.arg or "the default viewer") for t in targets if t.kind in said and t not in web]
     print(f"{len(rep.runs)} runs as entities robots/<run>; {', '.join(where)}")
@@ -166,6 +217,8 @@ def encode(a: argparse.Namespace) -> int:
     paths = _paths(a.recordings)
     if a.output and len(paths) != 1:
         raise UsageError("-o/--output takes exactly one input recording")
+    if a.output:
+        _writable(a.output)
     encoded = analyze_recordings(paths, options.encoding(a, None), ros=_ros(a))
     if a.json:
         print(json.dumps([encoded_to_json(e) for e in encoded]))
@@ -206,14 +259,20 @@ def train(a: argparse.Namespace) -> int:
     from .evaluate import label_runs
     from .model_files import save_model
 
-    raw = [r for p in _paths(a.recordings) for r in read_runs(p)]
+    paths = _paths(a.recordings)
+    _writable(a.output)  # before the training, not after it
+    raw = [r for p in paths for r in read_runs(p)]
     task = Task.from_runs(raw, step=a.step, max_speed=a.max_speed)
     runs = label_runs(raw, a.encoder, a.base, task.step, task.max_speed)
+    _has_labels(runs, a.task, a.recordings)
     with expected_fit_warnings():
-        model = fit_task(
-            runs, a.task, encoder=a.encoder.upper(), base=a.base, step=task.step, max_speed=task.max_speed,
-            tune=not a.no_tune,
-        )  # fmt: skip
+        try:
+            model = fit_task(
+                runs, a.task, encoder=a.encoder.upper(), base=a.base, step=task.step, max_speed=task.max_speed,
+                tune=not a.no_tune,
+            )  # fmt: skip
+        except InputError as err:
+            raise InputError(f"{', '.join(a.recordings)}: {err}") from None
     meta = save_model(model, a.output)
     how = "given" if a.step else "chosen from the recordings"
     print(
@@ -222,6 +281,23 @@ def train(a: argparse.Namespace) -> int:
         f"step {task.step * 1000:g} mm ({how}), jumps above {task.max_speed:.3g} m/s"
     )
     return 0
+
+
+_LABELS = {
+    "behavior": "behavior transitions (a /pag/<robot>/transition stream)",
+    "outcome": "an outcome (pag.run metadata or a /pag/<robot>/outcome message)",
+    "kind": "a failure kind (failed runs with a kind in their pag.run metadata)",
+}
+
+
+def _has_labels(runs: list, task: str, named: list[str]) -> None:
+    """InputError naming the recordings when none of their runs carries ``task``'s labels."""
+    from pagstream.dataset import task_samples
+
+    if not task_samples(runs, task):
+        raise InputError(
+            f"{', '.join(named)}: none of the {len(runs)} runs has {_LABELS[task]}: nothing to learn {task} from"
+        )
 
 
 def _train_parser(sub, name: str, summary: str) -> None:
@@ -277,8 +353,14 @@ def _model_scores(a: argparse.Namespace, models: dict, runs: list) -> dict:
         except PagstreamError as err:
             res = {"error": str(err)}
         out[task] = res
-        if not a.json and "error" not in res:
+        if "error" in res:
+            print(f"pagstream: warning: {task} model not evaluated: {res['error']}", file=sys.stderr)
+        elif not a.json:
             print(ev.format_model_scores(task, res))
+    if out and all("error" in r for r in out.values()):
+        raise InputError(
+            f"{', '.join(a.recordings)}: no model could be evaluated on these recordings (see the warnings)"
+        )
     return out
 
 
@@ -288,6 +370,10 @@ def evaluate(a: argparse.Namespace) -> int:
     from . import evaluate as ev
 
     paths = _paths(a.recordings)
+    if a.plots:
+        from pagstream.recorders.outputs import check_folder
+
+        check_folder(a.plots)  # before the evaluation, not after it
     out: dict = {}
     with expected_fit_warnings():
         if a.protocol == "paper":
@@ -295,6 +381,12 @@ def evaluate(a: argparse.Namespace) -> int:
         if a.online and a.cv:
             enc = options.encoding(a, None)._replace(encoder=a.encoders.split(",")[-1])
             runs = ev.load_labelled(paths, *enc)
+            if not 2 <= a.cv <= len(runs):
+                raise UsageError(
+                    f"--cv {a.cv}: folds must be 2 to {len(runs)} (the distinct runs given)"
+                    if len(runs) >= 2
+                    else f"--cv: cross-validation needs 2 distinct runs or more; {', '.join(a.recordings)}: {len(runs)}"
+                )
             out["online_cv"] = ev.cross_validated_online(
                 runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, folds=a.cv
             )

@@ -33,6 +33,7 @@ import skops.io as sio
 import pagstream
 from pagstream.dcc import BASE_SIZES
 from pagstream.errors import ModelError
+from pagstream.recorders.outputs import replacing
 from pagstream.recordings import MODELS
 from pagstream.task import Task
 from pagstream.training import TaskModel
@@ -79,7 +80,7 @@ def _minor(version: str) -> str:
 
 
 def save_model(model: TaskModel, path: str | os.PathLike) -> dict[str, Any]:
-    """Write ``model`` to ``path``; returns the metadata written."""
+    """Write ``model`` to ``path`` (in place only once complete); returns the metadata written."""
     payload = {"estimator": model.estimator, "tracker": model.tracker, "scorer": model.scorer}
     blob = sio.dumps(payload)
     meta = {
@@ -104,10 +105,10 @@ def save_model(model: TaskModel, path: str | os.PathLike) -> dict[str, Any]:
         },
         "estimators_sha256": hashlib.sha256(blob).hexdigest(),
     }
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
-        z.writestr("meta.json", json.dumps(meta, indent=2))
-        z.writestr("estimators.skops", blob)
+    with replacing(path) as tmp:  # OutputError naming ``path``; an older model there is kept until this one is whole
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as z:
+            z.writestr("meta.json", json.dumps(meta, indent=2))
+            z.writestr("estimators.skops", blob)
     return meta
 
 

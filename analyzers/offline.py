@@ -6,12 +6,10 @@ from __future__ import annotations
 import heapq
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 from pagstream import records as rec
 from pagstream.classifiers import RollingClassifier
 from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar
-from pagstream.errors import OutputError
 from pagstream.options import Encoding
 from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
 from pagstream.recorders.mcap_io import McapRecordWriter, iter_messages, read_metadata
@@ -120,7 +118,8 @@ def format_encoded(e: AnalyzedRun) -> str:
 
 
 def write_with_grammar(e: AnalyzedRun, out: str | os.PathLike) -> dict[str, int]:
-    """A copy of the recording with ``/pag/<robot>/grammar`` added (time = completing sample's)."""
+    """A copy of the recording with ``/pag/<robot>/grammar`` added (time = completing sample's). It takes
+    the place of ``out`` only once complete; OutputError naming ``out`` when it cannot be written."""
     src = [(m.log_time, 0, i, m.topic, m.schema, m.data) for i, m in enumerate(iter_messages(e.path))]
     grammar_topic = rec.topic(e.run.robot, "grammar")
     src = [s for s in src if s[3] != grammar_topic]
@@ -135,12 +134,7 @@ def write_with_grammar(e: AnalyzedRun, out: str | os.PathLike) -> dict[str, int]
         )
         for i, (s, t) in enumerate(zip(e.grammar.symbol.tolist(), e.grammar.time.tolist(), strict=True))
     ]
-    try:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        w = McapRecordWriter(out)
-    except OSError as err:
-        raise OutputError(f"{os.fspath(out)}: cannot write ({err.strerror or err})") from None
-    with w:
+    with McapRecordWriter(out, replace=True) as w:  # OutputError naming ``out``; in place only once complete
         for t, _, _, topic, schema, data in heapq.merge(src, gram):
             w.write_raw(topic, schema, data, t)
         for name, values in read_metadata(e.path):

@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pagstream.codemap import codemap_image, codemap_order  # noqa: E402
+from pagstream.recorders.outputs import replacing  # noqa: E402
 
 __all__ = ["plot_codemap", "plot_confusion", "plot_accuracy_vs_k", "evaluation_plots"]
 
@@ -86,10 +87,13 @@ def plot_accuracy_vs_k(rows: Sequence[dict[str, Any]], task: str, path) -> Path:
 
 
 def _save(fig, path) -> Path:
+    """Write the figure as ``path`` (in place only once complete); OutputError naming it if it cannot be."""
     p = Path(os.fspath(path))
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p)
-    plt.close(fig)
+    try:
+        with replacing(p) as tmp:
+            fig.savefig(tmp, format=p.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return p
 
 

@@ -32,13 +32,10 @@ def stop_event() -> threading.Event:
 
 
 def output_folder(path: str) -> Path:
-    """A folder to write into, created if needed; OutputError naming it when it cannot be."""
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise OutputError(f"{out}: cannot create the output folder ({err.strerror or err})") from None
-    return out
+    """A folder to write into, created if needed; OutputError naming it when it cannot take files."""
+    from .outputs import check_folder
+
+    return check_folder(path)
 
 
 # -- import -----------------------------------------------------------------------------------
@@ -48,14 +45,15 @@ def import_hiro(a: argparse.Namespace) -> int:
     report = import_trials(a.dirs, output_folder(a.output), outcome=a.outcome, progress=not a.quiet)
     for w in report.warnings:
         log.warning("%s", w)
-    for e in report.errors:
+    for e in report.errors + ([report.stopped] if report.stopped else []):
         print(f"pagstream: error: {e}", file=sys.stderr)
     sets = ", ".join(f"{k} {v}" for k, v in sorted(report.by_source.items()))
+    left = f"; stopped with {report.not_tried} trial folders not imported" if report.stopped else ""
     print(
         f"imported {len(report.written)} trials ({sets or 'none'}), {report.samples:,} poses, into {a.output}; "
-        f"{len(report.warnings)} warnings, {len(report.errors)} errors"
+        f"{len(report.warnings)} warnings, {len(report.errors)} errors{left}"
     )
-    return 2 if report.errors else 0
+    return 2 if report.errors or report.stopped else 0
 
 
 def import_ros(a: argparse.Namespace) -> int:
@@ -289,9 +287,11 @@ def _replay_parser(sub, name: str, summary: str) -> None:
 
 
 def record(a: argparse.Namespace) -> int:
+    from .outputs import check_file
     from .record import record as rec
     from .zenoh_io import open_session
 
+    check_file(a.output)  # before any zenoh traffic: an unusable path is one line, at once
     stop = stop_event()
     with open_session(a) as session:
         counts = rec(
@@ -329,8 +329,10 @@ def _record_parser(sub, name: str, summary: str) -> None:
 
 
 def recover(a: argparse.Namespace) -> int:
+    from .outputs import check_file
     from .record import recover as salvage
 
+    check_file(a.output)
     n, s = salvage(a.broken, a.output)  # InputError (exit 2) when nothing could be salvaged
     print(f"wrote {a.output}: {n} messages salvaged from {a.broken}; {s.summary()}")
     return 0

@@ -6,6 +6,7 @@ One topic per robot and stream (``/pag/<robot>/<stream>``), the design's schema 
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import io
 import json
@@ -18,7 +19,7 @@ from typing import IO, Any, NamedTuple
 
 import lz4.frame
 import zstandard
-from mcap.data_stream import ReadDataStream
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import FOOTER_SIZE, McapReader
@@ -27,6 +28,7 @@ from mcap.records import (
     AttachmentIndex,
     Channel,
     ChunkIndex,
+    DataEnd,
     Footer,
     Header,
     McapRecord,
@@ -39,11 +41,13 @@ from mcap.records import (
 from mcap.stream_reader import MAGIC_SIZE as _MAGIC_SIZE
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from pagstream import records
-from pagstream.errors import DecodeError, InputError
+from pagstream.errors import DecodeError, InputError, OutputError
 from pagstream.run import Run, run_records, runs_from_records
+
+from .outputs import output_error, partial_name, why
 
 __all__ = [
     "schema_for",
@@ -87,6 +91,49 @@ def schema_text(name: str) -> bytes:
     return json.dumps(schema or {"type": "object"}).encode()
 
 
+class _RecordFile:
+    """The file under a ``McapRecordWriter`` that opened it: every write goes straight to the OS, and
+    ``commit()`` marks the end of complete records. A write that fails cuts the file back to the last
+    mark, so the file always ends on a record boundary (``pagstream recover`` reads every chunk in it)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self._f = open(path, "wb", buffering=0)  # noqa: SIM115 (closed by close())
+        self._pos = self.committed = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        try:
+            while view:
+                view = view[self._f.write(view) :]
+        except OSError:
+            self.cut()
+            raise
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def commit(self) -> None:
+        self.committed = self._pos
+
+    def cut(self) -> None:
+        """Drop what was written after the last commit (a record cut short by a failed write)."""
+        with contextlib.suppress(OSError):
+            self._f.truncate(self.committed)
+            self._f.seek(self.committed)
+            self._pos = self.committed
+
+    def close(self) -> None:
+        self._f.close()
+
+
+_MESSAGE_OVERHEAD = 31  # bytes of a Message record besides its data (opcode, length, ids, times)
+
+
 class McapRecordWriter:
     """Writes pagstream messages to an MCAP file, registering schemas and channels on first use.
 
@@ -96,21 +143,87 @@ class McapRecordWriter:
     chunk_size : int
         Bytes of messages per chunk before it is compressed and written.
     compression : {"zstd", "lz4", "none"}
+    replace : bool
+        Write a hidden file beside ``target`` and put it in place of ``target`` only when it is
+        complete (``close``); on an error it is removed and ``target`` is left as it was. For outputs
+        that can be made again (imports, copies); a recording of a live stream writes in place.
+
+    Writing to a path, an OS error (a full disk, a read-only file system ...) is an ``OutputError``
+    naming the file and saying how much it holds: the file is cut back to its last complete chunk
+    and finished without a summary when the disk takes the few bytes that needs, so it stays
+    readable (and ``pagstream recover`` can always rebuild it).
     """
 
     def __init__(
-        self, target: str | os.PathLike | IO[bytes], *, chunk_size: int = 256 * 1024, compression: str = "zstd"
+        self,
+        target: str | os.PathLike | IO[bytes],
+        *,
+        chunk_size: int = 256 * 1024,
+        compression: str = "zstd",
+        replace: bool = False,
     ):
         self._own = not hasattr(target, "write")
-        self._f: IO[bytes] = open(target, "wb") if self._own else target  # type: ignore[arg-type]
-        self.path = str(target) if self._own else getattr(target, "name", "<stream>")
-        self._w = Writer(self._f, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._w.start(profile="", library="pagstream")
+        self.path = os.fspath(target) if self._own else getattr(target, "name", "<stream>")
+        self._replace = replace and self._own
+        self._file = self.path if not self._replace else os.fspath(partial_name(self.path))
+        self._chunk_size = chunk_size
+        self._pending = self._pending_bytes = 0  # messages (and their bytes) in the open chunk
+        self.committed = 0  # messages in complete chunks on disk
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._closed = False
+        try:
+            if self._own:
+                Path(self._file).parent.mkdir(parents=True, exist_ok=True)
+            self._f: Any = _RecordFile(self._file) if self._own else target
+            # chunks are closed here (write_raw), not by the library, so that each one is committed
+            self._w = Writer(self._f, chunk_size=2**62, compression=_COMPRESSION[compression])
+            self._w.start(profile="", library="pagstream")
+        except OSError as err:
+            self._closed = True
+            if self._own and hasattr(self, "_f"):  # not even a header: nothing worth keeping
+                with contextlib.suppress(OSError):
+                    self._f.close()
+                    os.unlink(self._file)
+            raise output_error(self.path, err) from None
+        self._commit()
+
+    def _commit(self) -> None:
+        if self._own:
+            self._f.commit()
+        self.committed += self._pending
+        self._pending = self._pending_bytes = 0
+
+    def _failed(self, err: OSError) -> OutputError:
+        """Stop writing after ``err``: the file ends at its last complete chunk; finish it if possible."""
+        self._closed = True
+        if not self._own:
+            return output_error(self.path, err)
+        what = f"cannot write: {why(err)}"
+        if self._replace:
+            with contextlib.suppress(OSError):
+                self._f.close()
+                os.unlink(self._file)
+            kept = "the file already there is kept" if os.path.exists(self.path) else "nothing written"
+            return OutputError(f"{self.path}: {what}; {kept}")
+        self._f.cut()
+        try:  # a data section end and a footer without summary: 50 bytes, and readers take the file as it is
+            b = RecordBuilder()
+            DataEnd(data_section_crc=0).write(b)
+            Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+            self._f.write(b.end() + MCAP0_MAGIC)
+            self._f.commit()
+            kept = "finished without its summary index"
+        except OSError:
+            kept = f"not finished: `pagstream recover {self.path} -o FIXED.mcap` reads it"
+        with contextlib.suppress(OSError):
+            self._f.close()
+        return OutputError(
+            f"{self.path}: {what}; stopped writing: the file keeps the {self.committed} messages of its "
+            f"complete chunks ({self._pending} later ones lost), {kept}"
+        )
 
     def _channel(self, topic: str, schema_name: str) -> int:
         ch = self._channels.get(topic)
@@ -129,17 +242,27 @@ class McapRecordWriter:
         self, topic: str, schema_name: str, data: bytes, log_time: int, publish_time: int | None = None
     ) -> None:
         """Write already-encoded JSON bytes on ``topic`` (ns times)."""
+        if self._closed:
+            raise OutputError(f"{self.path}: already closed")
+        log_time = int(log_time)
+        publish_time = log_time if publish_time is None else int(publish_time)
+        if not (0 <= log_time < 2**64 and 0 <= publish_time < 2**64):
+            raise InputError(f"{topic}: time {min(log_time, publish_time)} ns is outside MCAP's 0..2^64-1 ns")
         ch = self._channel(topic, schema_name)
         seq = self._seq[topic]
         self._w.add_message(
             ch,
-            log_time=int(log_time),
-            publish_time=int(log_time if publish_time is None else publish_time),
+            log_time=log_time,
+            publish_time=publish_time,
             data=data,
             sequence=seq % (1 << 32),
         )
         self._seq[topic] = seq + 1
         self.counts[topic] += 1
+        self._pending += 1
+        self._pending_bytes += len(data) + _MESSAGE_OVERHEAD
+        if self._pending_bytes > self._chunk_size:
+            self.flush()
 
     def write_key(self, key: str, data: bytes, log_time: int) -> None:
         """Write encoded bytes received on zenoh key ``key`` (topic ``/key``, its schema by name)."""
@@ -154,29 +277,70 @@ class McapRecordWriter:
 
     def add_metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record; values are converted to strings (MCAP requires it)."""
-        self._w.add_metadata(name, {str(k): str(v) for k, v in values.items() if v is not None})
+        if self._closed:
+            raise OutputError(f"{self.path}: already closed")
+        try:
+            self._w.add_metadata(name, {str(k): str(v) for k, v in values.items() if v is not None})
+        except OSError as err:
+            raise self._failed(err) from None
+        if self._own:
+            self._f.commit()  # a complete record; the open chunk's messages are not in the file yet
 
     def flush(self) -> None:
         """Close the open chunk and write it out: what is written survives a crash."""
-        if not self._closed:
-            self._w.flush()
-
-    def close(self) -> None:
-        """Write the summary and footer; the file is complete and seekable after this."""
         if self._closed:
             return
+        try:
+            self._w.flush()
+        except OSError as err:
+            raise self._failed(err) from None
+        self._commit()
+
+    def close(self) -> None:
+        """Write the summary and footer; the file is complete and seekable after this (and, with
+        ``replace``, in place of the target)."""
+        if self._closed:
+            return
+        self.flush()  # the last chunk is kept even if the summary does not fit
+        try:
+            self._w.finish()
+        except OSError as err:
+            raise self._failed(err) from None
         self._closed = True
-        self._w.finish()
+        self._commit()
         if self._own:
-            self._f.close()
+            try:
+                self._f.close()
+                if self._replace:
+                    os.replace(self._file, self.path)
+            except OSError as err:
+                with contextlib.suppress(OSError):
+                    os.unlink(self._file)
+                raise output_error(self.path, err) from None
         else:
             self._f.flush()
+
+    def abort(self) -> None:
+        """Stop without finishing: with ``replace`` the hidden file is removed and the target kept;
+        otherwise the file is finished as ``close`` does (a recording keeps what it has)."""
+        if self._closed:
+            return
+        if not self._replace:
+            self.close()
+            return
+        self._closed = True
+        with contextlib.suppress(OSError):
+            self._f.close()
+            os.unlink(self._file)
 
     def __enter__(self) -> McapRecordWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc: object) -> None:
+        if exc_type is not None and self._replace:
+            self.abort()
+        else:
+            self.close()
 
 
 def run_metadata(run: Run) -> dict[str, str]:

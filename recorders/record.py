@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import threading
 import time
-from pathlib import Path
 
 import zenoh
 
@@ -30,7 +29,9 @@ def record(
     """Write every sample on ``key`` to ``out`` until ``stop`` is set or ``duration`` s pass.
 
     Log time is the receive time (wall clock, ns). Chunks are closed every ``flush_every``
-    seconds, so a killed recorder loses at most that much (``recover`` reads the rest).
+    seconds, so a killed recorder loses at most that much (``recover`` reads the rest). A write that
+    fails (a full disk) stops the recording with an OutputError saying what the file keeps: every
+    complete chunk, and the file is finished when the disk still takes its last 50 bytes.
     """
     stop = stop or threading.Event()
     w = McapRecordWriter(out, chunk_size=4 * 1024 * 1024)
@@ -67,8 +68,7 @@ def recover(broken: str | os.PathLike, out: str | os.PathLike) -> tuple[int, Sal
     s = salvage_messages(broken)
     if not s.records:
         raise InputError(f"{os.fspath(broken)}: nothing could be salvaged ({s.summary()})")
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    with McapRecordWriter(out) as w:
+    with McapRecordWriter(out, replace=True) as w:  # in place only once complete (out may be broken itself)
         for schema, channel, m in s.records:
             w.write_raw(channel.topic, schema.name if schema else "pag.Raw", bytes(m.data), m.log_time, m.publish_time)
     return len(s.records), s
