@@ -394,7 +394,7 @@ def test_malformed_recordings_for_train_and_evaluate_are_one_line(tmp_path, comm
         rec, needle = _without(tmp_path / "np.mcap", lambda t: not t.endswith("/pose")), "no /pag/<robot>/pose"
     elif case == "empty-folder":
         (tmp_path / "empty").mkdir()
-        rec, needle = tmp_path / "empty", "no .mcap recordings"
+        rec, needle = tmp_path / "empty", "no recordings in this folder"
     else:
         rec = _without(tmp_path / "bare.mcap", lambda t: t.endswith("/pose"))
         needle = "has an outcome" if command == "train" else "no model could be evaluated"
