@@ -388,7 +388,7 @@ def evaluate(a: argparse.Namespace) -> int:
                     else f"--cv: cross-validation needs 2 distinct runs or more; {', '.join(a.recordings)}: {len(runs)}"
                 )
             out["online_cv"] = ev.cross_validated_online(
-                runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, folds=a.cv
+                runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, max_speed=enc.max_speed, folds=a.cv
             )
             if not a.json:
                 print(ev.format_online(out["online_cv"]))

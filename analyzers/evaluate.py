@@ -313,11 +313,6 @@ def _baselines(samples: Sequence, y: np.ndarray) -> dict[str, float | None]:
     return out
 
 
-def _prior_behavior(rc: RollingClassifier) -> str:
-    """What the tracker says before the first symbol: its most likely first behavior (learned)."""
-    return rc.behaviors[int(np.argmax(rc.tracker.start_))]
-
-
 def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, threshold: float | None) -> dict[str, Any]:
     """One run through the pipeline with the rolling classifier: frame accuracy, transition
     delays, final call, lead or false alarm."""
@@ -332,7 +327,7 @@ def _online_row(model: TaskModel, rc: RollingClassifier, lr: LabelledRun, thresh
         "outcome": run.outcome,
         "final": res.final.outcome if res.final else None,
         "threshold": threshold,
-        "frame_accuracy": frame_accuracy(run, res, _prior_behavior(rc)) if rc.tracker is not None else None,
+        "frame_accuracy": frame_accuracy(run, res, rc.tracker.first_behavior) if rc.tracker is not None else None,
         "delays_s": [],
     }
     if row["frame_accuracy"] is not None:
@@ -391,10 +386,16 @@ def online_metrics(models: dict[str, TaskModel], runs: Sequence[LabelledRun]) ->
 
 
 def cross_validated_online(
-    runs: Sequence[LabelledRun], *, encoder: str, base: int, step: float, folds: int = 5
+    runs: Sequence[LabelledRun],
+    *,
+    encoder: str,
+    base: int,
+    step: float,
+    max_speed: float = DEFAULT_MAX_SPEED,
+    folds: int = 5,
 ) -> dict[str, Any]:
-    """Online metrics with models trained on the other folds' runs only (dev-data estimate);
-    ``threshold`` is then the folds' mean."""
+    """Online metrics with models trained on the other folds' runs only (dev-data estimate), with
+    the encoding the runs were labelled with; ``threshold`` is then the folds' mean."""
     from sklearn.model_selection import KFold
 
     from pagstream.training import fit_task
@@ -402,7 +403,10 @@ def cross_validated_online(
     rows = []
     for tr, te in KFold(folds, shuffle=True, random_state=0).split(np.arange(len(runs))):
         train = [runs[i] for i in tr]
-        models = {t: fit_task(train, t, encoder=encoder, base=base, step=step) for t in ("behavior", "outcome")}
+        models = {
+            t: fit_task(train, t, encoder=encoder, base=base, step=step, max_speed=max_speed)
+            for t in ("behavior", "outcome")
+        }
         rows.extend(online_metrics(models, [runs[i] for i in te])["per_run"])
     return {**summarize(rows), "folds": folds}
 

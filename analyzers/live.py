@@ -499,6 +499,8 @@ def serve(a, models: dict | None, encoding) -> int:
 
     from pagstream.encoders import load_kernels
     from pagstream.recorders.commands import stop_event
+    from pagstream.recorders.ros import RosOptions
+    from pagstream.recorders.sources import recording_paths
 
     stop = stop_event()
     session = None
@@ -518,7 +520,7 @@ def serve(a, models: dict | None, encoding) -> int:
         load_kernels()  # before the first pose arrives
         try:
             if a.mcap:
-                for key, data, log_time in mcap_inputs(_paths(a.mcap), a.robot, _ros_options(a)):
+                for key, data, log_time in mcap_inputs(recording_paths(a.mcap), a.robot, RosOptions.from_args(a)):
                     an.handle(key, data, log_time)
                     if stop.is_set():
                         break
@@ -588,15 +590,3 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop) -> None:
     sub.undeclare()
     lock.acquire()  # a callback still running finishes first
     qbl.undeclare()  # after the last sample: a final query still sees every count
-
-
-def _paths(recordings):
-    from pagstream.recorders.sources import recording_paths
-
-    return recording_paths(recordings)
-
-
-def _ros_options(a):
-    from pagstream.recorders.ros import RosOptions
-
-    return RosOptions.from_args(a)

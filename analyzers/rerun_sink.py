@@ -19,7 +19,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pagstream import records as rec
-from pagstream.codemap import behavior_colors, behavior_palette, codemap_image
+from pagstream.codemap import behavior_colors, behavior_palette, codemap_image, extend_palette
 from pagstream.dcc import dcc_names, p_from_size
 from pagstream.encoders import Grammar
 from pagstream.errors import OutputError, UsageError
@@ -326,9 +326,7 @@ class RerunSink:
         root = f"robots/{entity}"
         b = self._live_predicted.get(entity) or self._live_behavior.get(entity, "")
         x, y, z = (float(v) for v in xyz)
-        color = self.palette.get(b)
-        if color is None:  # a behavior first seen live: the palette grows, earlier colours stay
-            color = self.palette[b] = behavior_palette([*self.palette, b]).get(b, (150, 150, 150))
+        color = self.palette.get(b) or extend_palette(self.palette, b)
         self._row(f"{root}/trajectory", "points", sample, t_ns, (x, y, z), color)
         for axis, v in (("x", x), ("y", y), ("z", z)):
             self._row(f"{root}/position/{axis}", "scalars", sample, t_ns, v)

@@ -86,7 +86,7 @@ def review(
     first = ""
     if models and "behavior" in models:
         names += list(models["behavior"].tracker.states_)
-        first = models["behavior"].tracker.states_[0]
+        first = models["behavior"].tracker.first_behavior
     palette = behavior_palette(names)
     for e, ent in zip(runs, entities, strict=True):
         rep.finals.append(e.result.final)

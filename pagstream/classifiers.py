@@ -271,6 +271,11 @@ class BehaviorTracker(_LinearCache):
         start = first + self.smoothing * max(first.sum(), 1.0)
         self.start_ = start / start.sum()
 
+    @property
+    def first_behavior(self) -> str:
+        """What the tracker says before the first symbol: its most likely first behavior (learned)."""
+        return self.states_[int(np.argmax(self.start_))]
+
     def emissions(self, feats: np.ndarray) -> np.ndarray:
         """Scaled likelihoods p(state | x) / p(state), shape (n, states)."""
         if self.clf_ is None:  # one behavior: nothing to tell apart

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["symbol_palette", "codemap_image", "codemap_order", "behavior_palette", "behavior_colors"]
+__all__ = ["symbol_palette", "codemap_image", "codemap_order", "behavior_palette", "extend_palette", "behavior_colors"]
 
 _TAB10 = np.array(
     [
@@ -70,6 +70,16 @@ def behavior_palette(names: Sequence[str]) -> dict[str, tuple[int, int, int]]:
     pal = {n: tuple(int(v) for v in _TAB10[i % len(_TAB10)]) for i, n in enumerate(known)}
     pal[""] = _NONE
     return pal  # type: ignore[return-value]
+
+
+def extend_palette(palette: dict[str, tuple[int, int, int]], name: str) -> tuple[int, int, int]:
+    """The colour of ``name``, adding it (the next colour not yet in ``palette``) when new: a
+    behavior first seen live gets its own colour and earlier ones keep theirs."""
+    if name not in palette:
+        used = set(palette.values())
+        free = [tuple(int(v) for v in c) for c in _TAB10 if tuple(int(v) for v in c) not in used]
+        palette[name] = free[0] if free else tuple(int(v) for v in _TAB10[len(palette) % len(_TAB10)])
+    return palette[name]  # type: ignore[return-value]
 
 
 def behavior_colors(names: Sequence[str], palette: dict[str, tuple[int, int, int]] | None = None) -> np.ndarray:
