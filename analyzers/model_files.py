@@ -2,7 +2,11 @@
 
 * Never pickle: the estimators are stored with ``skops.io``, and loading trusts exactly the
   pagstream classes listed in ``TRUSTED`` besides scikit-learn's and numpy's own types; any other
-  type in the archive is refused.
+  type in the archive is refused. The scikit-learn estimators trusted are those of the families
+  pagstream builds models from (``SKLEARN_FAMILIES``), not every estimator: skops lists the trusted
+  estimators when ``skops.io`` is imported by walking and importing all of scikit-learn (and,
+  through its test helpers, pytest when installed), ~12 MB of an analyzer's memory for modules
+  it never uses, so ``skops.io`` is imported with that list narrowed (``_import_skops_io``).
 * ``meta.json`` records the task, encoder, base, step, features, classes, parameters, library
   versions, a hash of the training data and the SHA-256 of the skops archive, which is checked
   on load (a modified archive is refused). Its fields' types are checked before use.
@@ -15,6 +19,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
 import io
 import json
 import math
@@ -29,7 +34,6 @@ from typing import Any
 import numpy as np
 import sklearn
 import skops
-import skops.io as sio
 
 import pagstream
 from pagstream.dcc import BASE_SIZES
@@ -53,6 +57,17 @@ TRUSTED = [
     "pagstream.kind.KindClassifier",
     "pagstream.kind.TreeEnsemble",
 ]
+SKLEARN_FAMILIES = (
+    "sklearn.dummy",
+    "sklearn.ensemble",
+    "sklearn.linear_model",
+    "sklearn.pipeline",
+    "sklearn.preprocessing",
+    "sklearn.svm",
+    "sklearn.tree",
+)
+"""scikit-learn modules whose public estimators a model file may hold (pagstream's pipelines,
+scalers, linear models, SVMs, forests and the dummy fallback); modules pagstream imports anyway."""
 DEFAULT_MODELS = MODELS
 MAX_MODEL_FILE = 16 * 2**20
 """Largest model file read (bytes). The bundled models are 6-15 KB; their skops archives deflate ~10x,
@@ -77,6 +92,42 @@ _FEATURES = {
     "kind": "failed run's task-frame pose change (at first contact, at the end, between; per-axis extremes; "
     "last 3 mm direction), path and duration per part, grammar profile in 4 parts; a random forest per signed axis",
 }
+
+
+def _family_estimators() -> list[tuple[str, type]]:
+    """``(name, class)`` of the public, concrete estimators of ``SKLEARN_FAMILIES``, sorted by name:
+    what ``sklearn.utils.all_estimators`` returns, for those modules only."""
+    from sklearn.base import BaseEstimator
+
+    found = set()
+    for module in SKLEARN_FAMILIES:
+        mod = importlib.import_module(module)
+        for name in getattr(mod, "__all__", ()):
+            cls = getattr(mod, name, None)
+            if isinstance(cls, type) and issubclass(cls, BaseEstimator) and not getattr(cls, "__abstractmethods__", ()):
+                found.add((name, cls))
+    return sorted(found, key=lambda e: e[0])
+
+
+def _import_skops_io():
+    """``skops.io``, imported with scikit-learn's ``all_estimators`` standing for those of
+    ``SKLEARN_FAMILIES`` (skops calls it once, at import, for its default trusted types); the real
+    function is put back at once. If ``skops.io`` was already imported, it is returned as it is."""
+    import sys
+
+    if "skops.io" in sys.modules:
+        return sys.modules["skops.io"]
+    import sklearn.utils
+
+    real = sklearn.utils.all_estimators
+    sklearn.utils.all_estimators = lambda type_filter=None: _family_estimators()
+    try:
+        return importlib.import_module("skops.io")
+    finally:
+        sklearn.utils.all_estimators = real
+
+
+sio = _import_skops_io()
 
 
 def _minor(version: str) -> str:
