@@ -80,14 +80,19 @@ Memory safety does not rest on this argument: before a sample touches any state 
 that the output left can hold every step it could complete (one comparison, ``j * step`` being
 monotone in ``j``), else it stops *before* the sample and ``push`` grows the buffers and resumes,
 so no sample is ever half processed and streaming still equals batch. Every write is also guarded
-by its own index check, and the write position is checked against the block on entry.
+by its own index check, and the write position is checked against the block on entry. The state
+and the block are one int64 buffer (``_Encoder._carve`` gives its layout); the push kernels cut it
+into the kernel's arrays by slicing (which never reaches past the buffer) after checking that its
+length is that of its directions' layout, and refuse any other buffer before reading it.
 
 Output blocks. The kernel writes into a block of ``_BLOCK`` (4096) slots from a write position it
 advances, and ``push`` returns views of the slots it filled: no copy, no allocation per push (the
-cost that dominated small pushes). Later pushes write further on, never into returned slots; a
-fresh block is started when the one left might not hold a push (``n // 4 + room + 1`` slots), and a
-push larger than a block gets a block of its own, copied out and dropped. A Grammar kept from a push
-keeps its block (96 KB) alive: copy it to keep a few symbols of many runs.
+cost that dominated small pushes). Later pushes write further on, never into returned slots; when
+the block is full the kernel stops before the sample that might not fit (above) and the push
+copies out what it wrote, starts a fresh block and resumes; a push much larger than the room left
+starts a fresh block first, and a push larger than a block gets a block of its own, copied out and
+dropped. A Grammar kept from a push keeps its block (96 KB) alive: copy it to keep a few symbols
+of many runs.
 """
 
 from __future__ import annotations
@@ -98,7 +103,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .dcc import dcc_base, p_from_size
+from .dcc import BASE_SIZES, dcc_base, p_from_size
 from .errors import EncodingError
 
 __all__ = [
@@ -189,6 +194,7 @@ _MIN_CHORD = 1e-9  # metres; a chord this short has no direction
 _F_RAW, _F_X, _F_P, _F_T, _F_B, _F_BD, _F_FT, _F_FB, _F_FN, _F_S = 0, 3, 6, 9, 12, 15, 18, 21, 24, 27
 _F_STEP, _F_MAX_JUMP, _F_MAX_COORD, _F_SPEED = 28, 29, 30, 31  # parameters
 _F_DIRS = 32  # then (3,) per direction
+_MAX_DIRS = max(BASE_SIZES.values()) - 1  # directions of the largest base (its null row excepted)
 # _F_T: previous unit step's tangent; _F_B: its frame's binormal; _F_BD: the last defined binormal;
 # _F_FT/_F_FB/_F_FN: the AFF reference frame; _F_SPEED: max_speed * time_unit, metres per unit of
 # time (inf when the speed rule is off)
@@ -427,29 +433,52 @@ def _encode_kernel(t, xyz, f, st, tbuf, out, frames):
     return n_out if i == n else _STOPPED - n_out
 
 
-@numba.njit(cache=True, nogil=True)
-def _push_kernel(t, xyz, f, st, tbuf, out):
-    """``_encode_kernel`` without frames (``xyz[:0]``: no rows, nothing written, nothing allocated):
-    the call ``push`` makes, one argument less to pass."""
+@numba.njit(cache=True, inline="always")
+def _block_views(buf):
+    """The encoder state and output block inside one int64 buffer (see ``_Encoder._carve``):
+    ``(st, f, tbuf, out)``, ``f`` the float64 view of its slots; ``out`` empty when malformed."""
+    n_dirs = buf[_I_N_DIRS] if buf.shape[0] >= _I_SIZE else 0
+    h = _I_SIZE + _F_DIRS + 3 * n_dirs
+    rest = buf.shape[0] - h - 1
+    if n_dirs < 1 or n_dirs > _MAX_DIRS or rest < 0 or rest % 3 != 0:
+        return buf[:0], buf[:0].view(np.float64), buf[:0], buf[:0].reshape((0, 0))  # the kernel refuses these
+    size = rest // 3
+    return buf[:_I_SIZE], buf[_I_SIZE:h].view(np.float64), buf[h : h + size + 1], buf[h + size + 1 :].reshape((2, size))
+
+
+@numba.njit(cache=True)
+def _push_kernel_i(t, xyz, buf):
+    """``_encode_kernel`` on the state and block in ``buf`` with int64 times, without frames
+    (``xyz[:0]``: no rows, nothing written): the call ``push`` makes, three arrays to pass."""
+    st, f, tbuf, out = _block_views(buf)
     return _encode_kernel(t, xyz, f, st, tbuf, out, xyz[:0])
 
 
-_PUSH_ENTRY: dict = {}  # times dtype -> the compiled _push_kernel's entry point (see _Encoder.push)
+@numba.njit(cache=True)
+def _push_kernel_f(t, xyz, buf):
+    """``_push_kernel_i`` for float64 times: the time slots are read as float64."""
+    st, f, tbuf, out = _block_views(buf)
+    return _encode_kernel(t, xyz, f, st, tbuf.view(np.float64), out, xyz[:0])
+
+
+_PUSH_ENTRY: dict = {}  # times dtype -> the compiled push kernel's entry point (see _Encoder.push)
 
 
 def _push_entry_points() -> dict:
-    """The compiled ``_push_kernel`` for int64 and float64 times, called without numba's dispatcher.
+    """The compiled push kernels for int64 and float64 times, called without numba's dispatcher.
 
-    Numba's dispatcher resolves the argument types on every call (~0.2 us of a small push); the
-    entry point of a compiled signature skips that but does not check types, so ``push`` calls it
-    only after checking them itself (C-contiguous float64 ``(n, 3)``, C-contiguous int64 or float64
-    ``(n,)`` matching the time buffer) and sends anything else through the dispatcher.
+    A push of 64 samples is ~1 us of kernel work, and every step of the call costs a share of
+    it: numba's dispatcher resolves the argument types on every call (~0.2 us); the entry point
+    of a compiled signature skips that but does not check types, so ``push`` calls it only after
+    checking them itself (float64 ``(n, 3)``, int64 or float64 ``(n,)`` matching the time slots; any
+    strides) and sends anything else through the dispatcher. Each array passed costs ~50 ns to
+    unbox, hence one buffer for the state and the block; and the kernel keeps the GIL (releasing
+    and taking it back cost ~80 ns, and waiting for it again is what a busy thread pays most).
     """
     if not _PUSH_ENTRY:
         ty = numba.types
-        for dt, nt in ((_I64, ty.int64), (_F64, ty.float64)):
-            sig = (nt[::1], ty.float64[:, ::1], ty.float64[::1], ty.int64[::1], nt[::1], ty.int64[:, ::1])
-            _PUSH_ENTRY[dt] = _push_kernel.compile(sig)
+        for dt, nt, kernel in ((_I64, ty.int64, _push_kernel_i), (_F64, ty.float64, _push_kernel_f)):
+            _PUSH_ENTRY[dt] = kernel.compile((nt[:], ty.float64[:, :], ty.int64[::1]))
     return _PUSH_ENTRY
 
 
@@ -459,7 +488,6 @@ _FLOATS = (float, np.float64)
 _F64 = np.dtype(np.float64)
 _I64 = np.dtype(np.int64)
 _NO_FRAMES = np.empty((0, 9))
-_NO_OUT = np.empty((2, 0), np.int64)
 _BLOCK = 4096  # output slots per block: pushes return views of it, so a push copies nothing
 _new_grammar = tuple.__new__  # Grammar(...) without NamedTuple's Python-level __new__
 
@@ -568,6 +596,7 @@ class _Encoder:
         # floor(max_jump / step) + 1, + 1 for rounding
         self._room = int(max_jump // step) + 2
         self._n_dirs = dirs.shape[0]
+        self._header = _I_SIZE + _F_DIRS + 3 * self._n_dirs
         self._frames: list[np.ndarray] | None = None
         self._t1 = {_I64: np.empty(1, np.int64), _F64: np.empty(1, np.float64)}  # one-sample inputs
         self._x1 = np.empty((1, 3))
@@ -575,16 +604,28 @@ class _Encoder:
 
     def _reset(self) -> None:
         self.run_stats: dict[str, int] = {}
-        self._f = np.concatenate([np.zeros(_F_STEP), self._params])
-        self._st = np.zeros(_I_SIZE, np.int64)
+        self._carve(np.zeros(self._header + 1, np.int64), _I64)  # no output block until the first push
+        self._f[_F_STEP:] = self._params
         self._st[_I_NEXT_J] = 1  # next resample target is next_j * step
         self._st[_I_ADAPTIVE] = self._adaptive
         self._st[_I_N_DIRS] = self._n_dirs
-        self._tbuf = np.zeros(1, np.int64)  # [last accepted time, then the times of the block's symbols]
-        self._out = _NO_OUT  # the output block: symbols, sample indices (none until the first push)
-        self._sym, self._smp = _NO_OUT
-        self._size = self._pos = 0  # slots in the block, first free slot (== st[_I_POS])
         self._set_fast(False)
+
+    def _carve(self, buf: np.ndarray, dtype: np.dtype) -> None:
+        """Take ``buf`` (int64, ``header + 3 * size + 1`` slots) as the state and output block, the way
+        the push kernels read it (``_block_views``): ``st`` (``_I_SIZE`` counters and flags), ``f``
+        (the float64 view of ``_F_DIRS + 3 * n_dirs`` slots: geometry, parameters, directions), then
+        ``tbuf`` (``size + 1``: the last accepted time, then the times of the block's symbols, read
+        as ``dtype``) and ``out`` (``2 * size``: symbols, sample indices). The write position is 0."""
+        h = self._header
+        size = (buf.shape[0] - h - 1) // 3
+        self._buf, self._size, self._pos = buf, size, 0
+        self._st, self._f = buf[:_I_SIZE], buf[_I_SIZE:h].view(np.float64)
+        self._tbuf = buf[h : h + size + 1] if dtype == _I64 else buf[h : h + size + 1].view(np.float64)
+        self._out = buf[h + size + 1 :].reshape(2, size)
+        self._sym, self._smp = self._out  # row views: 1-d slices are the cheapest to hand out
+        self._tim = self._tbuf[1:]  # symbol k's time, at the slot of its symbol
+        self._st[_I_POS] = 0
 
     @property
     def stats(self) -> dict[str, int]:
@@ -603,23 +644,17 @@ class _Encoder:
         back as int64 or float64.
         """
         if type(xyz) is _ND and type(t) is _ND:
-            lim, entry, f, st, tbuf, out, sym, smp = self._fast
-            pos = self._pos
-            if (
-                t.dtype is tbuf.dtype
-                and xyz.dtype is _F64
-                and xyz.ndim == 2
-                and t.ndim == 1
-                and xyz.flags.c_contiguous
-                and t.flags.c_contiguous
-                and pos + (len(t) >> 2) < lim
-            ):  # the fast path: types checked here, so the compiled kernel is called directly
-                k = entry(t, xyz, f, st, tbuf, out)
+            entry, buf, tdt, sym, smp, tim = self._fast
+            if t.dtype is tdt and xyz.dtype is _F64 and xyz.ndim == 2 and t.ndim == 1:
+                # the fast path: types checked here, so the compiled kernel is called directly; it
+                # checks the shapes, and stops before a sample that might not fit the block left
+                pos = self._pos
+                k = entry(t, xyz, buf)
                 if k > 0:
                     q = self._pos = pos + k
-                    return _new_grammar(Grammar, (sym[pos:q], smp[pos:q], tbuf[pos + 1 : q + 1]))
+                    return _new_grammar(Grammar, (sym[pos:q], smp[pos:q], tim[pos:q]))
                 if k == 0:
-                    return _EMPTY[tbuf.dtype]
+                    return _EMPTY[tdt]
                 return self._run_slow(t, xyz, k)
         kind = type(t)
         if kind in _INTS or kind in _FLOATS:
@@ -654,39 +689,39 @@ class _Encoder:
         n = xyz.shape[0]
         if self._size - self._pos <= (n >> 2) + self._room or self._tbuf.dtype != ts.dtype:
             self._new_block((n >> 2) + self._room + 1, ts.dtype)
-        lim, entry, f, st, tbuf, out, sym, smp = self._fast
-        pos = self._pos
-        if pos + (n >> 2) >= lim:
+        entry, buf, tdt, sym, smp, tim = self._fast
+        if entry is None:
             return self._run_slow(ts, xyz, None)
-        k = entry(ts, xyz, f, st, tbuf, out)  # safe: dtypes, dimensions and layout are as compiled
+        pos = self._pos
+        k = entry(ts, xyz, buf)  # safe: dtypes and dimensions are as compiled
         if k > 0:
             q = self._pos = pos + k
-            return _new_grammar(Grammar, (sym[pos:q], smp[pos:q], tbuf[pos + 1 : q + 1]))
-        return _EMPTY[tbuf.dtype] if k == 0 else self._run_slow(ts, xyz, k)
+            return _new_grammar(Grammar, (sym[pos:q], smp[pos:q], tim[pos:q]))
+        return _EMPTY[tdt] if k == 0 else self._run_slow(ts, xyz, k)
 
     def _new_block(self, need: int, dtype: np.dtype) -> None:
-        """Start a fresh output block of at least ``need`` slots (times of ``dtype``); the last accepted
-        time carries over, converted. Arrays returned earlier are views of the old block and keep it."""
-        size = max(_BLOCK, need)
-        tbuf = np.empty(size + 1, _I64 if dtype == _I64 else _F64)  # the canonical dtype: push tests `is`
-        tbuf[0] = self._tbuf[0]
-        self._tbuf, self._out, self._size, self._pos = tbuf, np.empty((2, size), np.int64), size, 0
-        self._sym, self._smp = self._out  # row views: 1-d slices are the cheapest to hand out
-        self._st[_I_POS] = 0
-        self._set_fast(size == _BLOCK and self._frames is None)
+        """Start a fresh output block of at least ``need`` slots (times of ``dtype``); the state and
+        the last accepted time carry over (converted). Arrays returned earlier are views of the old
+        block and keep it."""
+        self._move(max(_BLOCK, need), dtype)
 
     def _drop_block(self) -> None:
-        self._tbuf, self._out, self._size, self._pos = self._tbuf[:1].copy(), _NO_OUT, 0, 0
-        self._sym, self._smp = _NO_OUT
-        self._st[_I_POS] = 0
-        self._set_fast(False)
+        self._move(0, self._tbuf.dtype)
+
+    def _move(self, size: int, dtype: np.dtype) -> None:
+        h, last = self._header, self._tbuf[0]
+        buf = np.empty(h + 3 * size + 1, np.int64)
+        buf[:h] = self._buf[:h]
+        self._carve(buf, _I64 if dtype == _I64 else _F64)  # the canonical dtype: push tests `is`
+        self._tbuf[0] = last
+        self._set_fast(size == _BLOCK and self._frames is None)
 
     def _set_fast(self, on: bool) -> None:
         """What the fast path of ``push`` needs, in one tuple (one attribute load): it applies to a
-        regular block with no frames wanted, while the block holds ``n // 4 + room + 1`` more slots."""
-        lim = self._size - self._room if on else -1
-        entry = (_PUSH_ENTRY or _push_entry_points())[self._tbuf.dtype] if on else None
-        self._fast = (lim, entry, self._f, self._st, self._tbuf, self._out, self._sym, self._smp)
+        regular block with no frames wanted (else its time dtype is None, which no array has)."""
+        dt = self._tbuf.dtype
+        entry = (_PUSH_ENTRY or _push_entry_points())[dt] if on else None
+        self._fast = (entry, self._buf, dt if on else None, self._sym, self._smp, self._tim)
 
     def _run_slow(self, ts: np.ndarray, xyz: np.ndarray, k: int | None) -> Grammar:
         """The rest of a push that the fast path did not finish (``k`` is what its kernel call
@@ -694,10 +729,11 @@ class _Encoder:
         stop before a sample that might not fit the block left (then a fresh block and resume, so no
         sample is ever half processed). Its symbols are copied out, and a block bigger than
         ``_BLOCK`` (a push larger than a block) is dropped afterwards."""
-        st, n = self._st, xyz.shape[0]
+        ts, xyz = np.ascontiguousarray(ts), np.ascontiguousarray(xyz)  # the layouts the dispatcher compiled
+        n = xyz.shape[0]
         parts: list[Grammar] = []
         while True:
-            pos = self._pos
+            pos, st = self._pos, self._st  # the state moves with each fresh block
             if k is None:
                 frames = _NO_FRAMES if self._frames is None else np.empty((self._size - pos + 1, 9))
                 k = _encode_kernel(ts, xyz, self._f, st, self._tbuf, self._out, frames)

@@ -20,6 +20,9 @@ from hypothesis import strategies as st
 
 from pagstream import EncodingError, Grammar, encode, make_encoder
 from pagstream.encoders import (
+    _BLOCK,
+    _ERR_STATE,
+    _I_N_DIRS,
     _I_POS,
     _I_STOPS,
     _I_USED,
@@ -27,6 +30,7 @@ from pagstream.encoders import (
     DEFAULT_MAX_COORDINATE,
     DEFAULT_MAX_JUMP,
     _encode_kernel,
+    _push_entry_points,
 )
 
 from .conftest import ROOT
@@ -264,6 +268,52 @@ def test_kernel_refuses_malformed_buffers():
     assert _encode_kernel(*args, enc._f, enc._st[:4], enc._tbuf, enc._out, np.empty((0, 9))) == -2
     assert _encode_kernel(*args, enc._f, enc._st, enc._tbuf[:0], enc._out, np.empty((0, 9))) == -2
     assert _encode_kernel(*args, enc._f, enc._st, enc._tbuf, enc._out, np.empty((5, 4))) == -2
+
+
+def test_push_kernel_refuses_a_malformed_state_buffer():
+    # push hands the compiled kernel one buffer (state, then the output block); one that does not
+    # have the layout of its directions (cut short, a slot more, a corrupted count) is refused
+    entry = _push_entry_points()[np.dtype(np.int64)]
+    enc = make_encoder("ff", 19)
+    enc.push(np.arange(3), np.zeros((3, 3)))
+    t, xyz = np.arange(5), np.cumsum(np.full((5, 3), 1e-3), axis=0)
+    good = enc._buf.copy()
+    for bad in (good[:-1], np.r_[good, 0], good[:10], good[:0]):
+        assert entry(t, xyz, bad) == _ERR_STATE
+    for n_dirs in (0, -1, 91, 2**62):
+        bad = good.copy()
+        bad[_I_N_DIRS] = n_dirs
+        assert entry(t, xyz, bad) == _ERR_STATE
+    assert entry(t, xyz, good) >= 0
+
+
+@pytest.mark.parametrize("encoder", ["ff", "aff"])
+def test_strided_inputs_across_blocks_stream_like_batch(encoder):
+    # column views (as HIRO's readers give), reversed and Fortran-ordered arrays take the compiled
+    # call without a copy; a run of several output blocks in 64-sample pushes equals batch, and
+    # what earlier pushes returned is never overwritten by later ones
+    rng = np.random.default_rng(3)
+    n = 6000
+    table = np.empty((n, 7))
+    table[:, 1:4] = np.cumsum(rng.normal(0, 2e-4, (n, 3)) + 1e-4, axis=0)
+    t = np.arange(n, dtype=np.int64) * 5_000_000
+    whole = encode(table[:, 1:4].copy(), encoder, 19, 2e-4, t=t)
+    assert whole.symbol.size > 2 * _BLOCK
+    rev = np.ascontiguousarray(table[::-1, 1:4])[::-1]
+    for xyz in (table[:, 1:4], rev, np.asfortranarray(table[:, 1:4])):
+        assert not xyz.flags.c_contiguous
+        enc = make_encoder(encoder, 19, 2e-4)
+        parts, kept = [], []  # what each push returned, and a copy taken at once
+        for i in range(0, n, 64):
+            parts.append(enc.push(t[i : i + 64], xyz[i : i + 64]))
+            kept.append(Grammar(*(a.copy() for a in parts[-1])))
+        for got in (Grammar.concat(parts), Grammar.concat(kept)):
+            for f in Grammar._fields:
+                assert np.array_equal(getattr(got, f), getattr(whole, f)), f
+        assert np.array_equal(encode(xyz, encoder, 19, 2e-4, t=t).symbol, whole.symbol)
+    secs = make_encoder(encoder, 19, 2e-4, time_unit=1.0)
+    got = Grammar.concat([secs.push(t[i : i + 64] / 1e9, rev[i : i + 64]) for i in range(0, n, 64)])
+    assert got.time.dtype == np.float64 and np.array_equal(got.symbol, whole.symbol)
 
 
 def test_a_broken_bound_is_refused_not_written():
