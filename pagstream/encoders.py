@@ -680,10 +680,10 @@ class _Encoder:
             ts = ts.astype(np.float64, copy=False)
         else:
             raise EncodingError(f"push expects numeric times, not {ts.dtype}")
-        return self._run(np.ascontiguousarray(ts), np.ascontiguousarray(xyz))
+        return self._run(ts, xyz)
 
     def _run(self, ts: np.ndarray, xyz: np.ndarray) -> Grammar:
-        """A push of C-contiguous ``ts`` (n,) int64 or float64 and ``xyz`` (n, 3) float64 that the
+        """A push of ``ts`` (n,) int64 or float64 and ``xyz`` (n, 3) float64 (any strides) that the
         fast path of ``push`` did not take: a fresh block if this one might not hold it (or holds
         the other time type), then the compiled call if it applies now, else the slow path."""
         n = xyz.shape[0]
