@@ -543,12 +543,13 @@ def _majority(y_train: np.ndarray, n: int) -> np.ndarray:
 
 def kind_cv(
     X: np.ndarray, y: np.ndarray, estimators: dict[str, Any], *, repeats: int = 5, folds: int = 5,
-    cuts: Sequence[np.ndarray] = (), n_jobs: int = 1,
+    cuts: Sequence[np.ndarray] = (), n_jobs: int = 1, subset: np.ndarray | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Stratified ``folds``-fold CV repeated ``repeats`` times (seeds 0..repeats-1) of every
     estimator, the training folds' majority beside them; the first estimator is also scored on
-    each matrix of ``cuts`` (the same runs cut earlier). Kinds with fewer members than folds
-    are spread over the folds they can fill (scikit-learn's StratifiedKFold)."""
+    each matrix of ``cuts`` (the same runs cut earlier) and, given ``subset`` (a boolean mask of
+    the runs), on those runs only (trained on the same folds, all runs). Kinds with fewer
+    members than folds are spread over the folds they can fill (scikit-learn's StratifiedKFold)."""
     from joblib import Parallel, delayed
     from sklearn.model_selection import KFold, StratifiedKFold
 
@@ -578,6 +579,8 @@ def kind_cv(
                     cut_pred[r][c][te] = q
         per = [_kind_scores(y, p) for p in preds]
         out["methods"][n] = _mean_scores(per)
+        if n == names[0] and subset is not None and subset.any():
+            out["subset"] = _mean_scores([_kind_scores(y[subset], p[subset]) for p in preds])
         if n == names[0] and len(cuts):
             out["cuts"] = [
                 _mean_scores([_kind_scores(y, cut_pred[r][c]) for r in range(repeats)]) for c in range(len(cuts))
@@ -627,7 +630,7 @@ def kind_report(
     from pagstream.kind import KindClassifier, KindSettings, default_columns, feature_names, kind_matrix
 
     settings = KindSettings(max_speed=max_speed, base=base)
-    X, y, _ = kind_matrix(runs, settings)
+    X, y, groups = kind_matrix(runs, settings)
     if len(set(y.tolist())) < 2:
         raise InputError(f"the kind report needs failed runs of two kinds or more; these have {len(set(y.tolist()))}")
     cut_names, cut_ends = kind_cut_times(runs)
@@ -639,13 +642,17 @@ def kind_report(
         "with wrench": ({"wrench": True}, "any"),
         "without grammar": ({"grammar": False}, "any"),
         "training kinds only": ({}, "known"),
+        "with roll/pitch/yaw": ({"euler": True}, "any"),
     }
     est = {
         n: KindClassifier(estimator, columns=default_columns(**kw, settings=settings), combine=c)
         for n, (kw, c) in variants.items()
     }
     est["duration only"] = KindClassifier(estimator, columns=dur, combine="any")
-    out = kind_cv(X, y, est, repeats=repeats, cuts=cuts, n_jobs=n_jobs)
+    flags = kind_label_check(X, y, default_columns(settings=settings))
+    consistent = ~np.isin(np.arange(y.size), [f["row"] for f in flags])
+    out = kind_cv(X, y, est, repeats=repeats, cuts=cuts, n_jobs=n_jobs, subset=consistent)
+    out["label_flags"] = [{**f, "run": str(groups[f["row"]]), "kind": str(y[f["row"]])} for f in flags]
     out["cut_names"] = cut_names
     out["holdout"] = kind_holdout(X, y, est["kind model"], holdout, seeds=repeats)
     out["kinds"] = {k: int(v) for k, v in zip(*np.unique(y, return_counts=True), strict=True)}
@@ -656,7 +663,9 @@ def kind_report(
 def kind_magnitudes(runs: Sequence[LabelledRun], X: np.ndarray, columns: Sequence[int], repeats: int = 5) -> dict:
     """The bonus: each axis's deviation size (the runs' ``deviation`` metadata, m or rad) regressed
     from the kind features of the runs where that axis is active (5-fold CV over them, ``repeats``
-    seeds; random forest, 200 trees), against the training folds' median; mean absolute errors."""
+    seeds), against the training folds' median; mean and median absolute errors. The regressor is
+    robust to a mislabelled size (HIRO has ``+x0.100``, 100 mm among 7-10 mm): a random forest of
+    200 trees with at least 3 runs per leaf whose answer is the median of its trees, not the mean."""
     from sklearn.ensemble import RandomForestRegressor
     from sklearn.model_selection import KFold
 
@@ -673,11 +682,49 @@ def kind_magnitudes(runs: Sequence[LabelledRun], X: np.ndarray, columns: Sequenc
         errs, base = [], []
         for r in range(repeats):
             for tr, te in KFold(5, shuffle=True, random_state=r).split(rows):
-                reg = RandomForestRegressor(200, random_state=0).fit(X[rows[tr]][:, columns], target[tr])
-                errs.append(np.abs(reg.predict(X[rows[te]][:, columns]) - target[te]))
+                reg = RandomForestRegressor(200, min_samples_leaf=3, random_state=0)
+                reg.fit(X[rows[tr]][:, columns], target[tr])
+                Xte = X[rows[te]][:, columns]
+                errs.append(np.abs(np.median([t.predict(Xte) for t in reg.estimators_], axis=0) - target[te]))
                 base.append(np.abs(np.median(target[tr]) - target[te]))
-        mae, med = float(np.mean(np.concatenate(errs))), float(np.mean(np.concatenate(base)))
-        out[axis] = {"n": int(rows.size), "mae": mae, "median_mae": med, "beats_median": mae < med}
+        e, b = np.concatenate(errs), np.concatenate(base)
+        out[axis] = {"n": int(rows.size), "mae": float(e.mean()), "median_mae": float(b.mean()),
+                     "medae": float(np.median(e)), "median_medae": float(np.median(b)),
+                     "beats_median": bool(e.mean() < b.mean())}  # fmt: skip
+    return out
+
+
+LABEL_CHECK_P = 0.3
+"""A run's label is flagged when the other runs' forest (out of bag) gives its sign on some axis
+less than this probability."""
+
+
+def kind_label_check(X: np.ndarray, y: np.ndarray, columns: Sequence[int], p_min: float = LABEL_CHECK_P) -> list[dict]:
+    """Runs whose motion says another sign than their label on some axis (signed-axis kinds): per
+    axis a random forest (200 trees, seed 0) on all runs, and each run scored by the trees that
+    did not see it (out of bag); flagged when P(its label's sign) < ``p_min``. Evidence of label
+    noise, not a proof: a rare, genuinely different run can be flagged too. One dict per flag:
+    row, axis, label sign, the likeliest sign and P(label)."""
+    from sklearn.ensemble import RandomForestClassifier
+
+    from pagstream.kind import parse_kind, signed_axes
+
+    axes = signed_axes(np.unique(y).tolist())
+    if axes is None or y.size < 10:
+        return []
+    lab = np.array([[parse_kind(k).get(a, 0) for a in axes] for k in y.tolist()])
+    out = []
+    for j, axis in enumerate(axes):
+        if len(set(lab[:, j].tolist())) < 2:
+            continue
+        rf = RandomForestClassifier(200, max_features=0.3, oob_score=True, random_state=0)
+        with expected_fit_warnings(), np.errstate(all="ignore"):
+            oob = rf.fit(X[:, list(columns)], lab[:, j]).oob_decision_function_
+        oob = np.nan_to_num(oob, nan=1.0 / len(rf.classes_))  # a run every tree saw: no verdict
+        p = oob[np.arange(y.size), np.searchsorted(rf.classes_, lab[:, j])]
+        for i in np.flatnonzero(p < p_min).tolist():
+            best = int(rf.classes_[int(np.argmax(oob[i]))])
+            out.append({"row": i, "axis": axis, "label": int(lab[i, j]), "motion": best, "p_label": float(p[i])})
     return out
 
 
@@ -707,6 +754,41 @@ def _kind_line(name: str, s: dict[str, Any]) -> str:
     )
 
 
+def _magnitude_lines(mag: dict[str, Any]) -> list[str]:
+    """``kind_magnitudes``'s figures as lines of text (m or rad)."""
+    if not mag:
+        return []
+    lines = ["deviation size per active axis (runs' deviation metadata; 5-fold CV; absolute errors, m or rad):"]
+    for a, m in mag.items():
+        verdict = "beats" if m["beats_median"] else "does not beat"
+        lines.append(
+            f"  {a:<4} {m['n']:>3} runs: mean {m['mae']:.4g} vs {m['median_mae']:.4g} (training median; {verdict} it);"
+            f" median {m['medae']:.4g} vs {m['median_medae']:.4g}"
+        )
+    return lines
+
+
+def _flag_lines(rep: dict[str, Any]) -> list[str]:
+    """The label check's flags and the kind model's figures on the runs not flagged."""
+    flags = rep.get("label_flags") or []
+    if not flags:
+        return []
+    sign = {-1: "-", 0: "0", 1: "+"}
+    n_flagged = len({f["run"] for f in flags})
+    lines = [f"runs whose motion disagrees with their label (out-of-bag forest per axis, P(label) < {LABEL_CHECK_P}):"]
+    lines += [
+        f"  {f['run']} ({f['kind']}): {f['axis']} labelled {sign[f['label']]}, moves like {sign[f['motion']]} "
+        f"(P(label) {f['p_label']:.2f})"
+        for f in flags
+    ]
+    if "subset" in rep:
+        lines.append(
+            f"kind model scored on the other {rep['n'] - n_flagged} runs only (same CV):"
+            + _kind_line("", rep["subset"])[22:]
+        )
+    return lines
+
+
 def format_kind_report(rep: dict[str, Any]) -> str:
     """``kind_report``'s figures as lines of text."""
     lines = [
@@ -715,19 +797,14 @@ def format_kind_report(rep: dict[str, Any]) -> str:
         f"stratified {rep['folds']}-fold CV, {rep['repeats']} repeats (seeds 0..{rep['repeats'] - 1}):",
     ]
     lines += [_kind_line(n, s) for n, s in rep["methods"].items()]
+    lines += _flag_lines(rep)
     h = rep["holdout"]
     if h is not None:
         lines.append(
             f"held out ({h['train_runs']} runs to train, {h['test_runs']} to test, {h['seeds']} splits):"
             + _kind_line("", h)[22:]
         )
-    if rep.get("magnitude"):
-        lines.append("deviation size per active axis (runs' deviation metadata; 5-fold CV, mean absolute error):")
-        for a, m in rep["magnitude"].items():
-            verdict = "beats" if m["beats_median"] else "does not beat"
-            lines.append(
-                f"  {a:<4} {m['n']:>3} runs: {m['mae']:.4g} against {m['median_mae']:.4g} for the median ({verdict} it)"
-            )
+    lines += _magnitude_lines(rep.get("magnitude") or {})
     if "cuts" in rep:
         lines.append("how early (kind model trained on whole runs, tested on the runs cut at):")
         lines += [_kind_line(n, s) for n, s in zip(rep["cut_names"], rep["cuts"], strict=True)]

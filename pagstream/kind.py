@@ -35,6 +35,7 @@ from .encoders import DEFAULT_MAX_JUMP, DEFAULT_MAX_SPEED
 
 __all__ = [
     "CHANNELS",
+    "EULER",
     "NO_DEVIATION",
     "parse_kind",
     "parse_deviation",
@@ -59,7 +60,8 @@ __all__ = [
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw", "rx", "ry", "rz")
 """Pose channels of the task frame, relative to the first sample: position (m), roll/pitch/yaw
 (rad, unwrapped) and the rotation since the first sample as a rotation vector in the world frame
-(rad; roll/pitch/yaw alone are ill-conditioned near pitch +-90 degrees, where HIRO works)."""
+(rad; roll/pitch/yaw alone are ill-conditioned near pitch +-90 degrees, where HIRO works, so a
+model's default columns leave them out: ``default_columns``)."""
 NO_DEVIATION = "none"
 """The kind label of a signed-axis set that is empty (no deviation)."""
 TAIL_M = 0.003
@@ -749,12 +751,26 @@ class KindTracker:
         return out if out is not None else final
 
 
+EULER = ("roll", "pitch", "yaw")
+"""The roll/pitch/yaw channels: computed, but not among a model's default columns (``euler=False``)."""
+
+
 def default_columns(
-    wrench: bool = False, timing: bool = True, grammar: bool = True, settings: KindSettings | None = None
+    wrench: bool = False,
+    timing: bool = True,
+    grammar: bool = True,
+    settings: KindSettings | None = None,
+    euler: bool = False,
 ) -> list[int]:
-    """Feature columns of a model: geometry, then optionally timing, wrench and the grammar profile."""
+    """Feature columns of a model: geometry, then optionally timing, wrench and the grammar profile.
+
+    The geometry's rotation is the world-frame rotation vector (``rx``, ``ry``, ``rz``); roll,
+    pitch and yaw only with ``euler``: near pitch +-90 degrees (HIRO works at -83) roll and yaw
+    share one rotation and swap it between them from run to run, so a forest splitting on them
+    learns noise (HIRO dev CV, 5 repeats: 91.0% / 86.3% with them, 91.7% / 89.6% without)."""
     names = feature_names(True)
-    cols = [i for i, n in enumerate(names) if not n.startswith(("wrench", "duration"))]
+    skip = ("wrench", "duration")
+    cols = [i for i, n in enumerate(names) if not n.startswith(skip) and (euler or n.rsplit("_", 1)[-1] not in EULER)]
     if timing:
         cols += timing_columns(True)
     if wrench:
