@@ -37,19 +37,22 @@ def _run(kind: str, seed: int, *, jump: bool = False, shift=(0.0, 0.0, 0.0), yaw
     z = np.r_[np.linspace(0.0, -0.03, n1), np.linspace(-0.03, -0.02, n2)]
     xyz = np.c_[np.zeros(n1 + n2), np.zeros(n1 + n2), z] + rng.normal(0, 2e-5, (n1 + n2, 3))
     roll = np.zeros(n1 + n2)
+    deviation = ""
     for ax, sign in (parse_kind(kind) or {}).items():
-        ramp = np.r_[np.zeros(n1), np.linspace(0, 1, n2)] * sign * rng.uniform(0.003, 0.005)
+        size = rng.uniform(0.003, 0.005)
+        ramp = np.r_[np.zeros(n1), np.linspace(0, 1, n2)] * sign * size
         if ax == "r":
             roll += ramp * 40
         else:
             xyz[:, AXES[ax]] += ramp
+        deviation += f"{'+' if sign > 0 else '-'}{ax}{size * (40 if ax == 'r' else 1):.6f}"
     xyz += np.asarray(shift)
     if jump:  # a logger's change of reference: everything after sample 500 is 56 mm off
         xyz[500:, 2] += 0.056
     t = (np.arange(n1 + n2) * 1e9 / HZ).astype(np.int64)
     quat = quaternion_from_rpy(roll, np.zeros_like(roll), np.full_like(roll, yaw0))
     return Run("arm", f"{kind}-{seed}", t, xyz, quat, transitions=[(0, "reach"), (int(t[n1]), "push")],
-               outcome="failure", kind=kind)  # fmt: skip
+               outcome="failure", kind=kind, metadata={"deviation": deviation} if deviation else {})  # fmt: skip
 
 
 def _labelled(runs, step=1e-3):
@@ -288,6 +291,48 @@ def test_evaluate_kind_reports_baselines_axes_and_how_early(synthetic, tmp_path,
     assert rep["cut_names"][-1] == "end of segment 1"
     assert rep["cuts"][-1]["accuracy"] < 0.5 < kind["accuracy"]  # the deviation comes after contact here
     assert rep["holdout"]["accuracy"] >= 0.7
+    assert rep["label_flags"] == [] and rep["subset"]["accuracy"] == kind["accuracy"]  # clean labels: none flagged
+
+
+def test_default_columns_read_the_rotation_vector_not_roll_pitch_yaw():
+    from pagstream.kind import default_columns
+
+    names = feature_names(True)
+    used = {names[i] for i in default_columns(grammar=False)}
+    assert {"contact_rz", "end_rx", "max_ry", "contact_x"} <= used
+    assert not any(n.endswith(("_roll", "_pitch", "_yaw")) for n in used)
+    assert {"contact_roll", "end_yaw"} <= {names[i] for i in default_columns(grammar=False, euler=True)}
+
+
+def test_label_check_flags_the_run_whose_motion_says_another_sign(synthetic):
+    from pagstream.analyzers.evaluate import kind_label_check
+    from pagstream.kind import KindSettings, default_columns, kind_matrix
+
+    train, _ = synthetic
+    s = KindSettings(max_speed=2.0)
+    X, y, groups = kind_matrix(train, s)
+    assert kind_label_check(X, y, default_columns(settings=s)) == []
+    wrong = int(np.flatnonzero(y == "+x")[0])
+    y[wrong] = "-x"  # the part went +x, the label says -x
+    flags = kind_label_check(X, y, default_columns(settings=s))
+    assert [(f["row"], f["axis"], f["label"], f["motion"]) for f in flags] == [(wrong, "x", -1, 1)]
+
+
+def test_deviation_size_beats_the_median_despite_a_mislabelled_size(synthetic):
+    from pagstream.analyzers.evaluate import kind_magnitudes
+    from pagstream.kind import KindSettings, default_columns, kind_matrix
+
+    train, test = synthetic
+    runs = train + test  # 20 runs turn about r
+    X = kind_matrix(runs, KindSettings(max_speed=2.0))[0]
+    odd = next(lr.run for lr in runs if "r" in lr.run.kind)
+    size = odd.metadata["deviation"]
+    odd.metadata["deviation"] = size.replace("r", "r1")  # ten times its size or more, as HIRO's +x0.100
+    try:
+        mag = kind_magnitudes(runs, X, default_columns(settings=KindSettings(max_speed=2.0)), repeats=1)
+    finally:
+        odd.metadata["deviation"] = size
+    assert mag["r"]["beats_median"] and mag["r"]["medae"] < mag["r"]["median_medae"] / 2
 
 
 def test_hiro_import_keeps_the_deviation_for_the_magnitude_figures():
