@@ -654,7 +654,7 @@ def kind_report(
     out = kind_cv(X, y, est, repeats=repeats, cuts=cuts, n_jobs=n_jobs, subset=consistent)
     out["label_flags"] = [{**f, "run": str(groups[f["row"]]), "kind": str(y[f["row"]])} for f in flags]
     out["cut_names"] = cut_names
-    out["holdout"] = kind_holdout(X, y, est["kind model"], holdout, seeds=repeats)
+    out["holdout"] = kind_holdout(X, y, est["kind model"], holdout, seeds=repeats, subset=consistent)
     out["kinds"] = {k: int(v) for k, v in zip(*np.unique(y, return_counts=True), strict=True)}
     out["magnitude"] = kind_magnitudes(runs, X, default_columns(settings=settings), repeats=repeats)
     return out
@@ -728,9 +728,12 @@ def kind_label_check(X: np.ndarray, y: np.ndarray, columns: Sequence[int], p_min
     return out
 
 
-def kind_holdout(X: np.ndarray, y: np.ndarray, est, fraction: float, seeds: int = 5) -> dict[str, Any] | None:
+def kind_holdout(
+    X: np.ndarray, y: np.ndarray, est, fraction: float, seeds: int = 5, subset: np.ndarray | None = None
+) -> dict[str, Any] | None:
     """Train on a stratified ``1 - fraction`` of the runs, test on the rest (kinds with one run
-    stay in training), for seeds 0..seeds-1; the mean figures and the test size."""
+    stay in training), for seeds 0..seeds-1; the mean figures and the test size, and given
+    ``subset`` (a boolean mask of the runs) the figures on the test runs in it (``"subset"``)."""
     from sklearn.model_selection import train_test_split
 
     vals, counts = np.unique(y, return_counts=True)
@@ -738,13 +741,19 @@ def kind_holdout(X: np.ndarray, y: np.ndarray, est, fraction: float, seeds: int 
     idx = np.flatnonzero(~single)
     if (counts >= 2).sum() < 2 or round(fraction * idx.size) < (counts >= 2).sum():
         return None  # too few runs per kind to hold some out
-    per = []
+    per, sub = [], []
     with expected_fit_warnings():
         for s in range(seeds):
             tr, te = train_test_split(idx, test_size=fraction, stratify=y[idx], random_state=s)
             tr = np.r_[tr, np.flatnonzero(single)]
-            per.append(_kind_scores(y[te], clone(est).fit(X[tr], y[tr]).predict(X[te])))
-    return {**_mean_scores(per), "test_runs": int(len(te)), "train_runs": int(len(tr)), "seeds": seeds}
+            pred = np.asarray(clone(est).fit(X[tr], y[tr]).predict(X[te])).astype(str)
+            per.append(_kind_scores(y[te], pred))
+            keep = np.ones(te.size, bool) if subset is None else subset[te]
+            sub.append(_kind_scores(y[te][keep], pred[keep]))
+    out = {**_mean_scores(per), "test_runs": int(len(te)), "train_runs": int(len(tr)), "seeds": seeds}
+    if subset is not None:
+        out["subset"] = _mean_scores(sub)
+    return out
 
 
 def _kind_line(name: str, s: dict[str, Any]) -> str:
@@ -804,6 +813,8 @@ def format_kind_report(rep: dict[str, Any]) -> str:
             f"held out ({h['train_runs']} runs to train, {h['test_runs']} to test, {h['seeds']} splits):"
             + _kind_line("", h)[22:]
         )
+        if rep.get("label_flags") and "subset" in h:
+            lines.append("  the same, scored on the test runs not flagged above:" + _kind_line("", h["subset"])[22:])
     lines += _magnitude_lines(rep.get("magnitude") or {})
     if "cuts" in rep:
         lines.append("how early (kind model trained on whole runs, tested on the runs cut at):")

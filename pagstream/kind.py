@@ -1,8 +1,9 @@
 """Failure kind from where the part went: task-frame geometry, the grammar and the wrench, per signed axis.
 
 The grammar is coordinate-free by design, so the *direction* of a deviation (+x, -y, +r ...) is
-mostly not in it. The kind model therefore reads the run's pose in its task frame — position and
-roll/pitch/yaw relative to the run's first sample, jumps of the logger bridged (as the encoder
+mostly not in it. The kind model therefore reads the run's pose in its task frame — position,
+roll/pitch/yaw and the rotation vector relative to the run's first sample (roll/pitch/yaw are not
+among a model's default columns: ``default_columns``), jumps of the logger bridged (as the encoder
 bridges them), angles unwrapped — at three moments: first contact, the end, and between; per-axis
 extremes, the direction of the last few millimetres of path, path lengths and durations per part,
 the wrench when the run has one, and the grammar's phase profile.
@@ -767,7 +768,8 @@ def default_columns(
     The geometry's rotation is the world-frame rotation vector (``rx``, ``ry``, ``rz``); roll,
     pitch and yaw only with ``euler``: near pitch +-90 degrees (HIRO works at -83) roll and yaw
     share one rotation and swap it between them from run to run, so a forest splitting on them
-    learns noise (HIRO dev CV, 5 repeats: 91.0% / 86.3% with them, 91.7% / 89.6% without)."""
+    learns noise (HIRO dev CV, 5 repeats, accuracy / balanced: 91.0% / 86.3% with them, 91.7% /
+    89.6% without; over forest seeds 0-2, 91.0% / 87.6% and 91.3% / 89.2%)."""
     names = feature_names(True)
     skip = ("wrench", "duration")
     cols = [i for i, n in enumerate(names) if not n.startswith(skip) and (euler or n.rsplit("_", 1)[-1] not in EULER)]

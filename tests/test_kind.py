@@ -28,10 +28,12 @@ HZ = 200
 AXES = {"x": 0, "y": 1}
 
 
-def _run(kind: str, seed: int, *, jump: bool = False, shift=(0.0, 0.0, 0.0), yaw0: float = 0.0) -> Run:
+def _run(
+    kind: str, seed: int, *, jump: bool = False, shift=(0.0, 0.0, 0.0), yaw0: float = 0.0, sizes: bool = False
+) -> Run:
     """A synthetic insertion: approach 30 mm along -z, contact, then back up 10 mm; a kind's
     deviation moves the part 3-5 mm along its signed axes after contact, and ``r`` turns it
-    0.12-0.2 rad about x."""
+    0.12-0.2 rad about x (``sizes``: kept as the run's ``deviation`` metadata)."""
     rng = np.random.default_rng(seed)
     n1, n2 = 400, 300
     z = np.r_[np.linspace(0.0, -0.03, n1), np.linspace(-0.03, -0.02, n2)]
@@ -52,7 +54,7 @@ def _run(kind: str, seed: int, *, jump: bool = False, shift=(0.0, 0.0, 0.0), yaw
     t = (np.arange(n1 + n2) * 1e9 / HZ).astype(np.int64)
     quat = quaternion_from_rpy(roll, np.zeros_like(roll), np.full_like(roll, yaw0))
     return Run("arm", f"{kind}-{seed}", t, xyz, quat, transitions=[(0, "reach"), (int(t[n1]), "push")],
-               outcome="failure", kind=kind, metadata={"deviation": deviation} if deviation else {})  # fmt: skip
+               outcome="failure", kind=kind, metadata={"deviation": deviation} if sizes else {})  # fmt: skip
 
 
 def _labelled(runs, step=1e-3):
@@ -292,6 +294,7 @@ def test_evaluate_kind_reports_baselines_axes_and_how_early(synthetic, tmp_path,
     assert rep["cuts"][-1]["accuracy"] < 0.5 < kind["accuracy"]  # the deviation comes after contact here
     assert rep["holdout"]["accuracy"] >= 0.7
     assert rep["label_flags"] == [] and rep["subset"]["accuracy"] == kind["accuracy"]  # clean labels: none flagged
+    assert rep["holdout"]["subset"]["accuracy"] == rep["holdout"]["accuracy"]
 
 
 def test_default_columns_read_the_rotation_vector_not_roll_pitch_yaw():
@@ -318,21 +321,19 @@ def test_label_check_flags_the_run_whose_motion_says_another_sign(synthetic):
     assert [(f["row"], f["axis"], f["label"], f["motion"]) for f in flags] == [(wrong, "x", -1, 1)]
 
 
-def test_deviation_size_beats_the_median_despite_a_mislabelled_size(synthetic):
+def test_deviation_size_beats_the_median_and_one_mislabelled_size_spoils_no_other():
     from pagstream.analyzers.evaluate import kind_magnitudes
     from pagstream.kind import KindSettings, default_columns, kind_matrix
 
-    train, test = synthetic
-    runs = train + test  # 20 runs turn about r
-    X = kind_matrix(runs, KindSettings(max_speed=2.0))[0]
-    odd = next(lr.run for lr in runs if "r" in lr.run.kind)
-    size = odd.metadata["deviation"]
-    odd.metadata["deviation"] = size.replace("r", "r1")  # ten times its size or more, as HIRO's +x0.100
-    try:
-        mag = kind_magnitudes(runs, X, default_columns(settings=KindSettings(max_speed=2.0)), repeats=1)
-    finally:
-        odd.metadata["deviation"] = size
-    assert mag["r"]["beats_median"] and mag["r"]["medae"] < mag["r"]["median_medae"] / 2
+    runs = _labelled([_run(k, s, sizes=True) for k in ("+r", "+x+r", "-y+r") for s in range(5)])
+    s = KindSettings(max_speed=2.0)
+    X, cols = kind_matrix(runs, s)[0], default_columns(settings=s)
+    mag = kind_magnitudes(runs, X, cols, repeats=1)
+    assert list(mag) == ["r"] and mag["r"]["n"] == 15  # x and y: too few runs
+    assert mag["r"]["beats_median"] and mag["r"]["mae"] < mag["r"]["median_mae"] / 2
+    odd = runs[0].run
+    odd.metadata["deviation"] = odd.metadata["deviation"].replace("r", "r1")  # 10x or more, as HIRO's +x0.100
+    assert kind_magnitudes(runs, X, cols, repeats=1)["r"]["medae"] < mag["r"]["median_medae"] / 2
 
 
 def test_hiro_import_keeps_the_deviation_for_the_magnitude_figures():
