@@ -91,6 +91,7 @@ class _LinearCache:
 # [counts of the 3 windows and of the whole run (4 x base), the latest row (width)].
 _I_BASE, _I_RING, _I_SIZES, _I_N, _I_T0, _I_HEAD = 0, 1, 2, 6, 7, 8
 _MIN_SECONDS = 1e-3  # s: floor under seconds per symbol, so symbols completed in one sample stay finite
+_MAX_LEAVE = 0.99  # the boundary gain never makes leaving a state surer than this
 
 
 @numba.njit(cache=True, nogil=True)
@@ -154,13 +155,30 @@ def _window_kernel(symbols, t, ist, fst, out) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
+def _boundary_gain(row, model, at) -> float:
+    """How many times likelier than on average it is that a new behavior starts at this row: the
+    boundary classifier's probability over its base rate (-1 when the model has none)."""
+    if model[at] <= 0.0:
+        return -1.0
+    acc = model[at + 2]
+    for j in range(row.shape[0]):
+        acc += model[at + 3 + j] * row[j]
+    q = 1.0 / (1.0 + math.exp(-acc)) if acc >= 0 else math.exp(acc) / (1.0 + math.exp(acc))
+    return q / model[at + 1]
+
+
+@numba.njit(cache=True, nogil=True)
 def _forward_step(row, model, alpha, z, first) -> None:
     """Emissions p(state | row) / p(state) of the linear window classifier (softmax over states),
     then one forward step of the HMM from ``alpha`` (from the start probabilities when ``first``),
     into ``alpha``. ``model``: per state its prior, bias and a weight per column, then the start
-    probabilities, then the transition matrix (rows: from)."""
+    probabilities, the transition matrix (rows: from), then the boundary part (on, base rate, bias,
+    a weight per column), then the power the emissions are raised to. With a boundary part the
+    chance of leaving each state is its learned one times the boundary gain (at most 0.99): an
+    input-driven HMM, so a pause or a turn that usually starts a behavior moves the filter at
+    once, and the middle of a long behavior holds it."""
     k_states, w = alpha.shape[0], row.shape[0]
-    start, trans = k_states * (w + 2), k_states * (w + 3)
+    start, trans, bnd = k_states * (w + 2), k_states * (w + 3), k_states * (w + 3) + k_states * k_states
     top = -np.inf
     for s in range(k_states):
         acc = model[s * (w + 2) + 1]
@@ -172,24 +190,49 @@ def _forward_step(row, model, alpha, z, first) -> None:
     for s in range(k_states):
         z[s] = math.exp(z[s] - top)
         total += z[s]
+    gain = -1.0 if first else _boundary_gain(row, model, bnd)
+    power = model[bnd + w + 3]
+    for s in range(k_states):
+        z[s] = (max(z[s] / total, 1e-9) / model[s * (w + 2)]) ** power  # the emission of state s
+    if first:
+        for s in range(k_states):
+            z[s] *= model[start + s]
+    else:
+        _transition(alpha, model, trans, gain, z)
     norm = 0.0
     for s in range(k_states):
-        e = max(z[s] / total, 1e-9) / model[s * (w + 2)]
-        prev = model[start + s]
-        if not first:
-            prev = 0.0
-            for r in range(k_states):
-                prev += alpha[r] * model[trans + r * k_states + s]
-        z[s] = prev * e  # z[s] itself is read above, alpha only by later states
         norm += z[s]
     for s in range(k_states):
         alpha[s] = z[s] / norm
 
 
 @numba.njit(cache=True, nogil=True)
+def _transition(alpha, model, trans, gain, z) -> None:
+    """``z[s] *= sum_r alpha[r] A[r, s]``: ``A`` the learned transitions, or with ``gain > 0`` each
+    row's chance of leaving scaled by ``gain >= 0`` (at most ``_MAX_LEAVE``)."""
+    k = alpha.shape[0]
+    if gain < 0.0:  # no boundary model: the plain HMM
+        for s in range(k):
+            prev = 0.0
+            for r in range(k):
+                prev += alpha[r] * model[trans + r * k + s]
+            z[s] *= prev
+        return
+    for s in range(k):
+        prev = 0.0
+        for r in range(k):
+            leave = 1.0 - model[trans + r * k + r]
+            scale = min(gain, _MAX_LEAVE / leave) if leave > 0.0 else 0.0
+            a = 1.0 - leave * scale if r == s else model[trans + r * k + s] * scale
+            prev += alpha[r] * a
+        z[s] *= prev
+
+
+@numba.njit(cache=True, nogil=True)
 def _hmm_ok(width, model, alpha, out, n) -> bool:
     k = alpha.shape[0]
-    return k >= 1 and model.shape[0] == k * (width + 3) + k * k and out.shape[0] == n and out.shape[1] == k
+    size = k * (width + 3) + k * k + width + 4
+    return k >= 1 and model.shape[0] == size and out.shape[0] == n and out.shape[1] == k
 
 
 @numba.njit(cache=True, nogil=True)
@@ -297,19 +340,41 @@ class BehaviorTracker(_LinearCache):
     features : {"auto", "compact", "local", "full", "all"}
         Window features the classifier uses (see ``_columns``); ``auto`` chooses one of
         ``FEATURE_SETS`` on the training runs.
+    boundary : bool
+        Also learn where behaviors start (a logistic regression on the same columns: is this symbol
+        the first of a new behavior?) and scale each state's chance of leaving by that
+        probability over its base rate (an input-driven HMM). A pause or the turn that usually
+        opens a behavior then moves the filter at once, instead of after the windows have filled
+        with the new behavior's symbols, and the middle of a long behavior holds it.
+    emission_power : float or "auto"
+        The window classifier's likelihood ratios are raised to this power (0 < p <= 1) before
+        filtering (``auto``: the one of ``POWERS`` that tracks held-out training runs best): its
+        rows overlap from one symbol to the next, so a run of them is far less independent
+        evidence than the product of their ratios claims; < 1 keeps a few confidently wrong
+        symbols in the middle of a behavior from jumping the filter through the cycle.
     """
 
     FEATURE_SETS = ("local", "full")  # what ``auto`` chooses from, the first on ties
+    POWERS = (0.5, 1.0)  # the emission powers ``auto`` chooses from
     LAYOUT = 2  # version of the WindowFeatures columns; a model with another layout must be retrained
 
     def __init__(
-        self, base: int = 19, window: int = 12, C: float = 1.0, smoothing: float = 1e-4, features: str = "auto"
+        self,
+        base: int = 19,
+        window: int = 12,
+        C: float = 1.0,
+        smoothing: float = 1e-4,
+        features: str = "auto",
+        boundary: bool = True,
+        emission_power: float | str = "auto",
     ):
         self.base = base
         self.window = window
         self.C = C
         self.smoothing = smoothing
         self.features = features
+        self.boundary = boundary
+        self.emission_power = emission_power
 
     def _columns(self, name: str) -> np.ndarray:
         """``WindowFeatures`` columns of a feature set. ``compact``: the last ``window`` symbols'
@@ -334,7 +399,9 @@ class BehaviorTracker(_LinearCache):
         """``sequences``: (symbols, their times in int ns) per run; ``labels``: the true behavior of
         every symbol (``""`` before the first transition: not learned from). With ``features="auto"``
         the feature set of ``FEATURE_SETS`` that tracks held-out training runs best (up to 6 folds
-        over runs, from 4 runs on, one-standard-error rule; fewer runs: the first, ``local``)."""
+        over runs, from 4 runs on, one-standard-error rule; fewer runs: the first, ``local``); with
+        ``emission_power="auto"`` the one of ``POWERS`` that tracks them best with that set (fewer
+        runs: the first)."""
         pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True) if len(lab)]
         runs = [
             (window_features(s, t, self.base, self.window)[lab != ""], lab[lab != ""]) for (s, t), lab in pairs
@@ -345,32 +412,35 @@ class BehaviorTracker(_LinearCache):
         states: list[str] = []
         for _, lab in runs:
             states += [b for b in dict.fromkeys(lab.tolist()) if b not in states]
+        sets = self.FEATURE_SETS if self.features == "auto" else (self.features,)
+        powers = self.POWERS if self.emission_power == "auto" else (float(self.emission_power),)
         with threadpool_limits(1):  # small dense fits: threads only contend (100x slower on a busy machine)
-            chosen = self.features
-            if chosen == "auto":
-                chosen = self.FEATURE_SETS[0]
-                if len(states) > 1 and len(runs) >= 4:
-                    chosen = self._choose_features(runs, states)
-            self.features_ = chosen
+            chosen, power = sets[0], powers[0]
+            if len(states) > 1 and len(runs) >= 4 and len(sets) * len(powers) > 1:
+                chosen, power = self._choose(runs, states, sets, powers)
+            self.features_, self.emission_power_ = chosen, power
             self._fit_runs(runs, states, self._columns(chosen))
         return self
 
-    def _choose_features(self, runs, states: list[str]) -> str:
-        """The first of ``FEATURE_SETS`` whose held-out accuracy is within one standard error (over
-        folds) of the best one's: the one-standard-error rule, so that a few training runs do not
-        pick another set by chance."""
-        folds = {name: np.array(self._held_out_accuracy(runs, states, name)) for name in self.FEATURE_SETS}
-        best = max(self.FEATURE_SETS, key=lambda name: folds[name].mean() if folds[name].size else -1.0)
+    def _choose(self, runs, states: list[str], sets, powers) -> tuple[str, float]:
+        """The first of ``sets`` whose held-out accuracy (with its best power) is within one
+        standard error (over folds) of the best one's: the one-standard-error rule, so that a few
+        training runs do not pick another set by chance; then that set's best power."""
+        scores = {name: self._held_out_accuracy(runs, states, name, powers) for name in sets}  # (folds, powers)
+        best_power = {name: int(np.argmax(f.mean(axis=0))) if f.size else 0 for name, f in scores.items()}
+        folds = {name: f[:, best_power[name]] if f.size else f for name, f in scores.items()}
+        best = max(sets, key=lambda name: folds[name].mean() if folds[name].size else -1.0)
         f = folds[best]
-        if f.size < 2:
-            return best
-        bar = f.mean() - f.std(ddof=1) / math.sqrt(f.size)
-        return next(name for name in self.FEATURE_SETS if folds[name].size and folds[name].mean() >= bar)
+        if f.size >= 2:
+            bar = f.mean() - f.std(ddof=1) / math.sqrt(f.size)
+            best = next(name for name in sets if folds[name].size and folds[name].mean() >= bar)
+        return best, powers[best_power[best]]
 
-    def _held_out_accuracy(self, runs, states: list[str], name: str) -> list[float]:
-        """Accuracy of the filtered behavior on held-out runs, per fold (up to 6 folds over runs),
-        each symbol weighted by the seconds until the next one: the share of the run's time it is
-        right, as frame-wise accuracy counts it (a symbol's label holds until the next symbol)."""
+    def _held_out_accuracy(self, runs, states: list[str], name: str, powers=(1.0,)) -> np.ndarray:
+        """Accuracy of the filtered behavior on held-out runs, per fold (up to 6 folds over runs) and
+        emission power (shape (folds, powers)), each symbol weighted by the seconds until the next
+        one: the share of the run's time it is right, as frame-wise accuracy counts it (a symbol's
+        label holds until the next symbol)."""
         scores = []
         since_first = 4 * self.base + 1  # WindowFeatures column: log(1 + seconds since the first symbol)
         folds = min(6, len(runs))
@@ -379,18 +449,23 @@ class BehaviorTracker(_LinearCache):
             test = [r for i, r in enumerate(runs) if i % folds == fold]
             if not {b for _, lab in train for b in lab.tolist()} >= set(states):
                 continue
-            probe = BehaviorTracker(self.base, self.window, self.C, self.smoothing, name)
+            probe = BehaviorTracker(self.base, self.window, self.C, self.smoothing, name, self.boundary)
             probe._fit_runs(train, states, probe._columns(name))
-            hits = total = 0.0
-            for X, lab in test:
-                post = probe.posteriors(X)
-                sec = np.expm1(X[:, since_first])
-                w = np.diff(sec, append=sec[-1]) + 1e-6  # + 1 us: runs without time still count symbols
-                hits += float(w[np.array(states)[post.argmax(axis=1)] == lab].sum())
-                total += float(w.sum())
+            row = []
+            for power in powers:
+                probe.emission_power_ = power
+                probe.__dict__.pop("_linear_cache", None)
+                hits = total = 0.0
+                for X, lab in test:
+                    post = probe.posteriors(X)
+                    sec = np.expm1(X[:, since_first])
+                    w = np.diff(sec, append=sec[-1]) + 1e-6  # + 1 us: runs without time still count symbols
+                    hits += float(w[np.array(states)[post.argmax(axis=1)] == lab].sum())
+                    total += float(w.sum())
+                row.append(hits / total if total else math.nan)
             if total:
-                scores.append(hits / total)
-        return scores
+                scores.append(row)
+        return np.array(scores).reshape(-1, len(powers))
 
     def _fit_runs(self, runs, states: list[str], columns: np.ndarray) -> None:
         """The window classifier on ``columns`` of the runs' features, and the learned HMM."""
@@ -404,6 +479,7 @@ class BehaviorTracker(_LinearCache):
             self.clf_ = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=5000)).fit(X, y)
             cls = list(self.clf_.classes_)
             self._cols = np.array([cls.index(b) for b in states])
+        self.boundary_ = self._fit_boundary(runs, columns) if self.boundary and len(states) > 1 else None
         self.__dict__.pop("_linear_cache", None)
         prior = np.array([(y == b).mean() for b in states])
         self.prior_ = prior / prior.sum()
@@ -419,6 +495,16 @@ class BehaviorTracker(_LinearCache):
         self.transitions_ = A / A.sum(axis=1, keepdims=True)
         start = first + self.smoothing * max(first.sum(), 1.0)
         self.start_ = start / start.sum()
+
+    def _fit_boundary(self, runs, columns: np.ndarray):
+        """(classifier, base rate) of "this symbol is the first of a new behavior" on ``columns``,
+        or None when the runs never change behavior."""
+        y = np.concatenate([np.r_[False, lab[1:] != lab[:-1]] for _, lab in runs])
+        if not 0 < y.sum() < y.size:
+            return None
+        X = np.concatenate([X[:, columns] for X, _ in runs])
+        clf = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=5000)).fit(X, y)
+        return clf, float(y.mean())
 
     @property
     def first_behavior(self) -> str:
@@ -444,7 +530,16 @@ class BehaviorTracker(_LinearCache):
             w = coef / scale
             lin[:, 1] = (intercept - w @ mean)[self._cols]
             lin[:, 2 + np.asarray(self.columns_)] = w[self._cols]
-        model = np.concatenate([lin.ravel(), np.ravel(self.start_), np.ravel(self.transitions_)]).astype(float)
+        bnd = np.zeros(width + 3)  # off unless the tracker learned where behaviors start
+        if getattr(self, "boundary_", None) is not None:  # (models saved before it have none)
+            clf, rate = self.boundary_
+            mean, scale, coef, intercept = _linear_parts(clf)
+            w = coef[0] / scale  # classes (False, True): the logit of a start
+            bnd[:3] = 1.0, rate, intercept[0] - w @ mean
+            bnd[3 + np.asarray(self.columns_)] = w
+        power = float(getattr(self, "emission_power_", 1.0))  # (models saved before it: 1)
+        parts = [lin.ravel(), np.ravel(self.start_), np.ravel(self.transitions_), bnd, [power]]
+        model = np.concatenate(parts).astype(float)
         self.__dict__["_linear_cache"] = model
         return model
 
