@@ -331,8 +331,9 @@ class BehaviorTracker(_LinearCache):
     ----------
     base : int
         Alphabet size.
-    window : int
-        Symbols in the sliding window.
+    window : int or "auto"
+        Symbols in the sliding window (``auto``: the one of ``WINDOWS`` that tracks held-out
+        training runs best; ``window_size`` is the fitted tracker's).
     C : float
         Inverse regularisation of the window classifier (logistic regression).
     smoothing : float
@@ -356,12 +357,13 @@ class BehaviorTracker(_LinearCache):
 
     FEATURE_SETS = ("local", "full")  # what ``auto`` chooses from, the first on ties
     POWERS = (0.5, 1.0)  # the emission powers ``auto`` chooses from
+    WINDOWS = (12, 8)  # the windows (symbols) ``auto`` chooses from, the first on ties
     LAYOUT = 2  # version of the WindowFeatures columns; a model with another layout must be retrained
 
     def __init__(
         self,
         base: int = 19,
-        window: int = 12,
+        window: int | str = "auto",
         C: float = 1.0,
         smoothing: float = 1e-4,
         features: str = "auto",
@@ -397,50 +399,56 @@ class BehaviorTracker(_LinearCache):
 
     def fit(self, sequences: Sequence[tuple[np.ndarray, np.ndarray]], labels: Sequence[np.ndarray]):
         """``sequences``: (symbols, their times in int ns) per run; ``labels``: the true behavior of
-        every symbol (``""`` before the first transition: not learned from). With ``features="auto"``
-        the feature set of ``FEATURE_SETS`` that tracks held-out training runs best (up to 6 folds
-        over runs, from 4 runs on, one-standard-error rule; fewer runs: the first, ``local``); with
-        ``emission_power="auto"`` the one of ``POWERS`` that tracks them best with that set (fewer
-        runs: the first)."""
+        every symbol (``""`` before the first transition: not learned from). With ``window="auto"``
+        and ``features="auto"`` the window of ``WINDOWS`` and the feature set of ``FEATURE_SETS``
+        that track held-out training runs best (up to 6 folds over runs, from 4 runs on; fewer runs:
+        the first of each), and with ``emission_power="auto"`` the one of ``POWERS`` likewise.
+        (The one-standard-error rule, tried here, nearly always kept the first candidate on 6
+        training runs: 0.7 points lower on average on the other tasks' held-out runs.)"""
         pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True) if len(lab)]
-        runs = [
-            (window_features(s, t, self.base, self.window)[lab != ""], lab[lab != ""]) for (s, t), lab in pairs
-        ]  # before the first transition: unknown, not learned from
-        runs = [(X, lab) for X, lab in runs if len(lab)]
+        windows = self.WINDOWS if self.window == "auto" else (int(self.window),)
+        by_window = {w: self._window_runs(pairs, w) for w in windows}
+        runs = by_window[windows[0]]
         if not runs:
             raise InputError("no run has both symbols and transitions to learn behaviors from")
         states: list[str] = []
         for _, lab in runs:
             states += [b for b in dict.fromkeys(lab.tolist()) if b not in states]
         sets = self.FEATURE_SETS if self.features == "auto" else (self.features,)
+        candidates = [(w, name) for w in windows for name in sets]
         powers = self.POWERS if self.emission_power == "auto" else (float(self.emission_power),)
         with threadpool_limits(1):  # small dense fits: threads only contend (100x slower on a busy machine)
-            chosen, power = sets[0], powers[0]
-            if len(states) > 1 and len(runs) >= 4 and len(sets) * len(powers) > 1:
-                chosen, power = self._choose(runs, states, sets, powers)
-            self.features_, self.emission_power_ = chosen, power
-            self._fit_runs(runs, states, self._columns(chosen))
+            (window, chosen), power = candidates[0], powers[0]
+            if len(states) > 1 and len(runs) >= 4 and len(candidates) * len(powers) > 1:
+                (window, chosen), power = self._choose(by_window, states, candidates, powers)
+            self.window_, self.features_, self.emission_power_ = window, chosen, power
+            self._fit_runs(by_window[window], states, self._columns(chosen))
         return self
 
-    def _choose(self, runs, states: list[str], sets, powers) -> tuple[str, float]:
-        """The first of ``sets`` whose held-out accuracy (with its best power) is within one
-        standard error (over folds) of the best one's: the one-standard-error rule, so that a few
-        training runs do not pick another set by chance; then that set's best power."""
-        scores = {name: self._held_out_accuracy(runs, states, name, powers) for name in sets}  # (folds, powers)
-        best_power = {name: int(np.argmax(f.mean(axis=0))) if f.size else 0 for name, f in scores.items()}
-        folds = {name: f[:, best_power[name]] if f.size else f for name, f in scores.items()}
-        best = max(sets, key=lambda name: folds[name].mean() if folds[name].size else -1.0)
-        f = folds[best]
-        if f.size >= 2:
-            bar = f.mean() - f.std(ddof=1) / math.sqrt(f.size)
-            best = next(name for name in sets if folds[name].size and folds[name].mean() >= bar)
-        return best, powers[best_power[best]]
+    def _window_runs(self, pairs, window: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(``WindowFeatures`` rows, labels) per run, the symbols before the first transition left
+        out (unknown: not learned from)."""
+        runs = [(window_features(s, t, self.base, window)[lab != ""], lab[lab != ""]) for (s, t), lab in pairs]
+        return [(X, lab) for X, lab in runs if len(lab)]
 
-    def _held_out_accuracy(self, runs, states: list[str], name: str, powers=(1.0,)) -> np.ndarray:
+    @property
+    def window_size(self) -> int:
+        """The window (symbols) the fitted tracker's features use."""
+        return int(getattr(self, "window_", self.window))  # (models saved before the choice: ``window``)
+
+    def _choose(self, by_window, states: list[str], candidates, powers) -> tuple[tuple[int, str], float]:
+        """The (window, feature set) of ``candidates`` and the power of ``powers`` whose filtered
+        behavior tracks held-out training runs best (mean over folds; the first on ties)."""
+        scores = {c: self._held_out_accuracy(by_window[c[0]], states, c[1], powers, c[0]) for c in candidates}
+        means = {c: f.mean(axis=0) if f.size else np.full(len(powers), -1.0) for c, f in scores.items()}
+        best = max(candidates, key=lambda c: means[c].max())
+        return best, powers[int(np.argmax(means[best]))]
+
+    def _held_out_accuracy(self, runs, states: list[str], name: str, powers=(1.0,), window=None) -> np.ndarray:
         """Accuracy of the filtered behavior on held-out runs, per fold (up to 6 folds over runs) and
         emission power (shape (folds, powers)), each symbol weighted by the seconds until the next
         one: the share of the run's time it is right, as frame-wise accuracy counts it (a symbol's
-        label holds until the next symbol)."""
+        label holds until the next symbol). ``runs`` hold features of ``window`` symbols."""
         scores = []
         since_first = 4 * self.base + 1  # WindowFeatures column: log(1 + seconds since the first symbol)
         folds = min(6, len(runs))
@@ -449,7 +457,7 @@ class BehaviorTracker(_LinearCache):
             test = [r for i, r in enumerate(runs) if i % folds == fold]
             if not {b for _, lab in train for b in lab.tolist()} >= set(states):
                 continue
-            probe = BehaviorTracker(self.base, self.window, self.C, self.smoothing, name, self.boundary)
+            probe = BehaviorTracker(self.base, window or self.window, self.C, self.smoothing, name, self.boundary)
             probe._fit_runs(train, states, probe._columns(name))
             row = []
             for power in powers:
@@ -690,7 +698,7 @@ class RollingClassifier:
         self._one_s, self._one_t = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)  # a push of one
         self._one_out = np.zeros((1, len(self.tracker.states_) if self.tracker is not None else 1))
         self._symbols: list[int] = []
-        self._window = WindowFeatures(self.base, self.tracker.window) if self.tracker is not None else None
+        self._window = WindowFeatures(self.base, self.tracker.window_size) if self.tracker is not None else None
         self._t0: int | None = None
         self._t_last: int | None = None
         self._alpha = np.zeros(len(self.tracker.states_)) if self.tracker is not None else None
