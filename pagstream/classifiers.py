@@ -193,7 +193,8 @@ def _forward_step(row, model, alpha, z, first) -> None:
     gain = -1.0 if first else _boundary_gain(row, model, bnd)
     power = model[bnd + w + 3]
     for s in range(k_states):
-        z[s] = (max(z[s] / total, 1e-9) / model[s * (w + 2)]) ** power  # the emission of state s
+        e = max(z[s] / total, 1e-9) / model[s * (w + 2)]  # the emission of state s
+        z[s] = e if power == 1.0 else math.sqrt(e) if power == 0.5 else e**power
     if first:
         for s in range(k_states):
             z[s] *= model[start + s]
