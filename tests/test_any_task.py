@@ -24,6 +24,7 @@ def two(tmp_path_factory):
     r = run("train", str(root / "train"), "--task", "behavior", "-o", str(root / "m" / "behavior.pagmodel"))
     assert r.returncode == 0, r.stderr
     assert "classes push, retract" in r.stdout and "chosen from the recordings" in r.stdout
+    assert "'tracker': 'window " in r.stdout and "boundary on" in r.stdout  # what the tracker chose
     return root
 
 
