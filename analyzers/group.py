@@ -140,8 +140,9 @@ class Group:
         ok = self._serving.get(robot)
         return self._decide(robot) if ok is None else ok
 
-    def take(self, key: str) -> bool:
-        """Whether the message on ``key`` is this member's to analyse (called under the lock)."""
+    def take(self, key: str, now: float | None = None) -> bool:
+        """Whether the message on ``key`` is this member's to analyse (called under the lock, before
+        the message is decoded; ``now``: ``time.monotonic()``, given once per burst)."""
         robot = self._robot_of.get(key)
         if robot is None:
             robot = key.split("/")[1] if key.count("/") == 2 else ""
@@ -158,7 +159,7 @@ class Group:
             self.counts["skipped"] += 1
             if len(self._skipped) >= _MAX_ROBOTS:
                 self._skipped.clear()
-            self._skipped[robot] = (time.monotonic(), key.endswith("/outcome"))
+            self._skipped[robot] = (time.monotonic() if now is None else now, key.endswith("/outcome"))
             return False
         if robot not in self._an.robots:
             self._maybe_resumed(robot)

@@ -638,6 +638,7 @@ def serve(a, models: dict | None, encoding) -> int:
             idle=a.idle, accept=group.accept if group else shard_filter(a.shard) if a.shard else None,
         )  # fmt: skip
         load_kernels()  # before the first pose arrives
+        _freeze_startup_objects()
         try:
             if a.mcap:
                 _serve_mcap(a, an, stop)
@@ -656,6 +657,17 @@ def serve(a, models: dict | None, encoding) -> int:
         stats["group"] = group.stats()
     print(json.dumps({"stats": stats}), file=sys.stdout)
     return 3 if getattr(a, "ros2", False) and stats["totals"].get("lost") else 0  # rmw_zenoh's sequence gaps
+
+
+def _freeze_startup_objects() -> None:
+    """Move every object alive after start-up (models, scikit-learn, numba, zenoh: ~190 k) out of
+    the cyclic garbage collector's reach (``gc.freeze``). A full collection scans them all, which
+    stalled the live path for 50-200 ms every few seconds (the p99.9 of its latency); the
+    collector still runs, over what is created later."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def _serve_mcap(a, an: Analyzer, stop) -> None:
@@ -690,17 +702,30 @@ def _acknowledger(an: Analyzer, received_key: str):
     return on_query
 
 
-def _taker(an: Analyzer, lock, take: Callable[[str], bool] | None = None) -> Callable[[list], None]:
-    """What the intake thread does with a burst of zenoh samples: ``an.handle_many`` under ``lock``
-    (``take``, a group's ownership check, is called under the lock too)."""
+def _bytes(zbytes) -> bytes | None:
+    return None if zbytes is None else zbytes.to_bytes()
+
+
+def _taker(an: Analyzer, lock, take: Callable[[str, float], bool] | None = None) -> Callable[[list], None]:
+    """What the intake thread does with a burst of zenoh samples: ``an.handle_many`` under ``lock``.
+    ``take(key, now)``, a group's ownership check, is asked first, from the key alone: another
+    member's message costs a key lookup, no payload or attachment copy (a member's cost scales with
+    the robots it owns)."""
 
     def on_burst(samples: list) -> None:
-        msgs = []
-        for s in samples:
-            att = s.attachment
-            msgs.append((str(s.key_expr), s.payload.to_bytes(), None, None if att is None else att.to_bytes()))
+        if take is None:
+            msgs = [(str(s.key_expr), s.payload.to_bytes(), None, _bytes(s.attachment)) for s in samples]
+            with lock:
+                an.handle_many(msgs)
+            return
         with lock:
-            an.handle_many(msgs if take is None else [m for m in msgs if take(m[0])])
+            now = time.monotonic()
+            msgs = []
+            for s in samples:
+                key = str(s.key_expr)
+                if take(key, now):
+                    msgs.append((key, s.payload.to_bytes(), None, _bytes(s.attachment)))
+            an.handle_many(msgs, now)
 
     return on_burst
 
@@ -761,9 +786,12 @@ def _subscribe(a, session, an: Analyzer, lock, take):
         from pagstream.recorders.rmw_zenoh import Ros2Input
 
         ros2 = Ros2Input.from_args(a, fault=an.fault, delivery=an.delivery)
-        subs = ros2.subscribe(
-            session, lambda k, d, t, att: (take is None or take(k)) and an.handle(k, d, t, attachment=att), lock
-        )
+
+        def on_message(k: str, d: bytes, t: int, att) -> None:
+            if take is None or take(k, time.monotonic()):
+                an.handle(k, d, t, attachment=att)
+
+        subs = ros2.subscribe(session, on_message, lock)
         what = "ROS 2 " + ", ".join(ros2.selectors())
     else:  # a full queue blocks zenoh's receive thread, which pushes back to BLOCK publishers: nothing dropped
         subs = [
