@@ -199,6 +199,7 @@ class Group:
 
     def _release(self, robot: str, to: str | None) -> None:
         """Drop a robot's state; a run still open is handed over (counted), not closed."""
+        self._an.annotate(robot)  # what it received first: the annotations and an outcome waiting
         p = self._an.robots.get(robot)
         if p is not None and p.run_open:
             self.counts["released"] += 1
@@ -285,6 +286,7 @@ class Group:
             rest = self.members - {self.me}
             if rest:
                 for robot, p in list(self._an.robots.items()):
+                    self._an.annotate(robot)
                     if p.run_open:
                         self._release(robot, owner(robot, rest))
         for part in (self._sub, self._token):

@@ -53,6 +53,8 @@ QUEUE = 4096
 """Samples zenoh may queue for the analyzer; when full, zenoh's receive thread waits (back-pressure, no loss)."""
 BURST = 512
 """Most samples handed to ``Analyzer.handle_many`` at once (bounds the latency one burst adds)."""
+MAX_LATER = 128
+"""Most symbols whose annotations may wait (``defer_annotations``) before ``handle_many`` makes them."""
 _SEQ = struct.Struct("<qQQ")  # replay's attachment: send time ns, sequence number, sender id
 _COUNTERS = ("runs", "poses", "symbols", "jumps")
 
@@ -76,6 +78,11 @@ class Analyzer:
         Seconds of silence after which a robot's run is closed.
     accept : callable(robot) -> bool or None
         Another robot filter (``--shard``, ``--group``).
+    defer_annotations : bool
+        Send every robot's grammar first and make the annotations (the classifier's work, ~half of
+        the time per pose) later: ``annotate_some`` when the input queue is empty, or when more
+        than ``MAX_LATER`` symbols wait, and before anything else of the same robot (the same
+        annotations, later). The zenoh intake does; ``handle`` callers need not.
 
     ``resumed`` holds the robots whose current run this analyzer took over mid-run (``--group``):
     their annotations carry ``"resumed": true`` until the run's final one.
@@ -95,6 +102,7 @@ class Analyzer:
         robots: str | None = None,
         idle: float | None = None,
         accept: Callable[[str], bool] | None = None,
+        defer_annotations: bool = False,
     ):
         self.encoder, self.base, self.step, self.max_speed, self.models = encoder, base, step, max_speed, models
         self.emit, self.record, self.sink, self.idle = emit, record, sink, idle
@@ -126,6 +134,10 @@ class Analyzer:
         self._known = set(behavior.tracker.states_) if behavior is not None and behavior.tracker else None
         self._unknown: set[str] = set()  # behavior names already warned about (bounded below)
         self.resumed: set[str] = set()
+        self._defer = defer_annotations and bool(models)
+        self._later: dict[str, dict[int, tuple[Any, int]]] = {}  # robot -> sample -> (attachment, log time)
+        self._n_later = 0
+        self._ends: dict[str, tuple[rec.Outcome, Any, int]] = {}  # robot -> its outcome, waiting with its annotations
 
     # -- faults ---------------------------------------------------------------------------
     def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
@@ -162,7 +174,7 @@ class Analyzer:
         now = time.monotonic() if now is None else now
         wall = None
         pending: dict[str, list] = {}  # robot -> [(Pose, send-time attachment, log_time)]
-        routes, seen, loads, records = self._routes, self._seen, orjson.loads, rec.RECORDS
+        routes, seen, loads, records, later = self._routes, self._seen, orjson.loads, rec.RECORDS, self._later
         skip_wrench = self.sink is None  # a wrench is checked and counted; only a view uses it
         for key, data, log_time, attachment in messages:
             route = routes.get(key) or self._route(key)
@@ -190,12 +202,47 @@ class Analyzer:
                     continue
                 if robot in pending:
                     self._push_poses(robot, pending.pop(robot))
+                if robot in later and (stream == "wrench" or robot in self._ends):  # what the kind reads, a new run
+                    self.annotate(robot)
+                if self._defer and stream == "outcome" and robot in self.robots:  # the run's end waits too
+                    self._ends[robot] = (record, att, log_time)
+                    later.setdefault(robot, {})
+                    self._n_later += 1
+                    continue
                 self._attachment = att
                 self._send(robot, self._pipeline(robot).push(record, log_time), log_time)
             except Exception as err:  # a live analyzer never dies on a bad message
                 self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
         for robot, poses in pending.items():
             self._push_poses(robot, poses)
+        while self._n_later > MAX_LATER and later:
+            self.annotate(next(iter(later)))
+
+    def annotate_some(self) -> bool:
+        """Make the waiting annotations of one robot (the one waiting longest, ``defer_annotations``);
+        whether others still wait. Never raises."""
+        if self._later:
+            self.annotate(next(iter(self._later)))
+        return bool(self._later)
+
+    def annotate(self, robot: str) -> None:
+        """Make and send a robot's waiting annotations (each with the send and log time of the pose
+        that completed its symbol), then its waiting outcome (the run's final annotation)."""
+        waiting = self._later.pop(robot, None)
+        if waiting is None:
+            return
+        end = self._ends.pop(robot, None)
+        self._n_later -= len(waiting) + (end is not None)
+        p = self.robots.get(robot)
+        try:
+            for ev in p.annotations() if p is not None else ():
+                self._attachment, log_time = waiting.get(ev.sample, (None, time.time_ns()))
+                self._send(robot, [ev], log_time)
+            if end is not None and p is not None:  # then the run's end (final annotation)
+                outcome, self._attachment, log_time = end
+                self._send(robot, p.push(outcome, log_time), log_time)
+        except Exception as err:  # a live analyzer never dies on a bad message
+            self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
 
     def _route(self, key: str) -> tuple[str, str, bool] | None:
         """``(robot, stream, wanted)`` of a key, remembered (bounded); None for a bad key (counted)."""
@@ -250,6 +297,8 @@ class Analyzer:
         """Single poses of one robot, received in a row, through its pipeline at once
         (``RobotPipeline.push_poses``). Each output carries the send time and log time of the pose
         that completed it."""
+        if robot in self._ends:  # a run that ended: its end first
+            self.annotate(robot)
         try:
             p = self._pipeline(robot)
             if len(poses) == 1:
@@ -345,6 +394,7 @@ class Analyzer:
             p = self.robots[robot] = RobotPipeline(
                 self.encoder, self.base, self.step, max_speed=self.max_speed, classifier=rc,
                 kind=KindTracker.from_models(self.models) if self.models else None,
+                defer_annotations=self._defer,
             )  # fmt: skip
             log.info("robot %s appeared", robot)
         return p
@@ -362,6 +412,11 @@ class Analyzer:
                     for k, (t, xyz) in enumerate(zip(r.t_ns.tolist(), r.xyz.tolist(), strict=True)):
                         sink.log_pose(robot, sample + k, t, xyz)
             elif kind is rec.Symbol:
+                if self._defer:  # its annotation comes later (annotate), with this attachment and log time
+                    waiting = self._later.setdefault(robot, {})
+                    if sample not in waiting:
+                        waiting[sample] = (self._attachment, log_time)
+                        self._n_later += 1
                 self._out(robot, r, log_time)
                 self._log(robot, r.t_ns, f"grammar #{r.index}: {r.symbol} {self._names[r.symbol]}", "DEBUG", log_time)
                 if sink is not None:
@@ -379,6 +434,11 @@ class Analyzer:
                 sink.log_wrench(robot, sample, r.t_ns, r.force, r.torque)
 
     def _annotation(self, robot: str, sample: int, a: rec.Annotation, log_time: int) -> None:
+        waiting = self._later.get(robot)
+        if waiting and waiting.pop(sample, None) is not None:  # made at once (a run's end)
+            self._n_later -= 1
+            if not waiting:
+                del self._later[robot]
         if robot in self.resumed:
             a.resumed = True
             if a.final:
@@ -437,6 +497,7 @@ class Analyzer:
             if now - seen > self.idle:
                 p = self.robots.get(robot)
                 if p is not None:
+                    self.annotate(robot)
                     self._send(robot, p.flush(), time.time_ns())
                 self.evict(robot)
 
@@ -445,6 +506,7 @@ class Analyzer:
         added to ``evicted`` / ``evicted_faults``, so the totals stay true. A robot that comes back
         starts afresh (grammar index 0). Its delivery counts per key stay (``ACK_KEEP_S``).
         ``reason`` is logged (default: silent for ``idle`` s)."""
+        self.annotate(robot)  # the symbols sent have their annotations, as without deferring
         self._seen.pop(robot, None)
         self.resumed.discard(robot)
         self._said.pop(robot, None)
@@ -469,6 +531,7 @@ class Analyzer:
     def close(self) -> None:
         """Close every open run (final annotations)."""
         for robot, p in self.robots.items():
+            self.annotate(robot)
             self._send(robot, p.flush(), time.time_ns())
 
     def _robot_stats(self, robot: str) -> dict[str, int]:
@@ -636,6 +699,7 @@ def serve(a, models: dict | None, encoding) -> int:
             models=models, emit=out.emit,
             record=out.record_input, sink=out.sink, robots=a.robots,
             idle=a.idle, accept=group.accept if group else shard_filter(a.shard) if a.shard else None,
+            defer_annotations=not a.mcap and not getattr(a, "ros2", False),  # the intake thread makes them when idle
         )  # fmt: skip
         load_kernels()  # before the first pose arrives
         _freeze_startup_objects()
@@ -799,9 +863,15 @@ def _subscribe(a, session, an: Analyzer, lock, take):
                 f"pag/{a.robots or '*'}/*", zenoh.handlers.FifoChannel(QUEUE), allowed_origin=zenoh.Locality.REMOTE
             )
         ]
+
+        def idle() -> bool:
+            with lock:
+                return an.annotate_some()
+
         worker = threading.Thread(
-            target=drain, args=(subs[0].handler, _taker(an, lock, take), BURST), name="pagstream-intake", daemon=True
-        )
+            target=drain, args=(subs[0].handler, _taker(an, lock, take), BURST, idle), name="pagstream-intake",
+            daemon=True,
+        )  # fmt: skip
         worker.start()
         what = "pag/<robot>/{pose,poses,transition,wrench,outcome}"
     return subs, worker, what

@@ -83,6 +83,11 @@ class RobotPipeline:
         accepted poses and the wrench; ``pagstream.kind``).
     max_gap_s, max_ahead_s : float
         Bounds of the far-future check (seconds after the last accepted pose; ahead of the receive clock).
+    defer_annotations : bool
+        With a classifier: ``push`` returns the symbols at once and keeps their annotations for
+        ``annotations()`` (called by ``push`` of a wrench or outcome and by ``flush`` first), so a
+        live analyzer can send every robot's grammar before the classifier's work; each stream's
+        records are the same as without.
     """
 
     def __init__(
@@ -97,6 +102,7 @@ class RobotPipeline:
         kind: KindTracker | None = None,
         max_gap_s: float = 60.0,
         max_ahead_s: float = 3600.0,
+        defer_annotations: bool = False,
     ):
         self.encoder = encoder
         self.base = base
@@ -119,6 +125,8 @@ class RobotPipeline:
         self._sample = 0  # accepted poses in this run
         self._last_t: int | None = None
         self._held: Pose | None = None
+        self.defer = defer_annotations and classifier is not None
+        self._deferred: list = []  # grammars whose annotations are still to make (``defer``)
 
     @property
     def run_open(self) -> bool:
@@ -144,7 +152,9 @@ class RobotPipeline:
             return self._batch(record, received_ns)
         if kind is Transition or kind is Wrench:
             if kind is Wrench and self.kind is not None:  # kind hook
+                out = self.annotations()  # the kind reads the wrench after the symbols before it
                 self.kind.push_wrench([record.t_ns], [record.force + record.torque])
+                return [*out, Event(self.sample, record)]
             return [Event(self.sample, record)]
         if kind is Outcome:
             return self.flush()
@@ -273,15 +283,35 @@ class RobotPipeline:
         so its sample index is the run's."""
         out: list[Event] = []
         samples = g.sample.tolist()
-        anns = self.classifier.push(g.symbol, g.time) if self.classifier is not None else None
-        if self.kind is not None and anns:  # kind hook
-            anns = self.kind.annotate(anns, samples, g.symbol.tolist())
+        if self.defer:  # the encoder's arrays are views of a block it reuses: copies
+            self._deferred.append(Grammar(g.symbol.copy(), g.sample.copy(), g.time.copy()))
+        anns = self._annotate(g, samples) if self.classifier is not None and not self.defer else None
         for k, (s, t, sample) in enumerate(zip(g.symbol.tolist(), g.time.tolist(), samples, strict=True)):
             out.append(Event(sample, Symbol(t, self.symbols, s, self._name, self.base)))
             self.symbols += 1
             if anns is not None:
                 out.append(Event(sample, anns[k]))
         return out
+
+    def _annotate(self, g, samples: list[int]) -> list:
+        anns = self.classifier.push(g.symbol, g.time)
+        if self.kind is not None and anns:  # kind hook
+            anns = self.kind.annotate(anns, samples, g.symbol.tolist())
+        return anns
+
+    def annotations(self) -> list[Event]:
+        """The annotation events of the symbols ``push`` returned without them (``defer``), in order."""
+        out: list[Event] = []
+        deferred, self._deferred = self._deferred, []
+        for g in deferred:
+            samples = g.sample.tolist()
+            out += [Event(s, a) for s, a in zip(samples, self._annotate(g, samples), strict=True)]
+        return out
+
+    @property
+    def deferred(self) -> int:
+        """Symbols whose annotations ``annotations()`` has still to make."""
+        return sum(g.symbol.size for g in self._deferred)
 
     # -- end of a run -----------------------------------------------------------------------
     def flush(self) -> list[Event]:
@@ -291,6 +321,7 @@ class RobotPipeline:
         if self._held is not None:
             held, self._held = self._held, None
             out += self._accept(held)
+        out += self.annotations()
         if not self._open:
             return out
         self._open = False

@@ -169,18 +169,32 @@ def wait_matching(publishers: list[zenoh.Publisher], timeout: float) -> bool:
     return False
 
 
-def drain(handler: zenoh.handlers.Handler, take: Callable[[list[zenoh.Sample]], None], burst: int = 512) -> None:
+def drain(
+    handler: zenoh.handlers.Handler,
+    take: Callable[[list[zenoh.Sample]], None],
+    burst: int = 512,
+    idle: Callable[[], bool] | None = None,
+) -> None:
     """The receive loop of one thread over a subscriber's ``FifoChannel``: wait for a sample (the
     GIL is released while waiting), take what else is already queued, up to ``burst``, and give
     the list to ``take``. Returns once the subscriber is undeclared and its queue is empty.
 
     One thread taking bursts costs less than a callback per sample (one wake-up and one GIL
     acquisition per burst), and a full FIFO makes zenoh's receive thread wait, which pushes back
-    to BLOCK publishers: bounded memory, nothing dropped."""
+    to BLOCK publishers: bounded memory, nothing dropped.
+
+    ``idle`` is work that may wait for the samples (a live analyzer's annotations): called once
+    after each burst and, while it says more is left (True), again whenever nothing is queued,
+    one piece at a time, so a sample waits for one piece at most."""
     recv, try_recv = handler.recv, handler.try_recv
+    more = False
     while True:
         try:
-            got = [recv()]
+            s = try_recv() if more else recv()
+            if s is None:  # nothing queued: a piece of the work that waits
+                more = idle()
+                continue
+            got = [s]
             while len(got) < burst:
                 s = try_recv()
                 if s is None:
@@ -189,6 +203,7 @@ def drain(handler: zenoh.handlers.Handler, take: Callable[[list[zenoh.Sample]], 
         except zenoh.ZError:  # undeclared, and everything queued was taken
             return
         take(got)
+        more = idle is not None and idle()
 
 
 class Publishers:

@@ -316,3 +316,52 @@ def test_a_drained_queue_gives_what_one_message_at_a_time_gives_faults_included(
     assert len({att for _, att in grammar}) == len(grammar)  # each symbol: its own pose's send time
     for burst in (3, 64, 512, len(msgs)):
         assert analyze(burst) == (one, totals), burst
+
+
+def test_annotations_made_later_are_the_ones_made_at_once():
+    """``defer_annotations`` (the zenoh intake's mode): the grammar goes out first and the
+    annotations when the intake is idle, a run's end after them; whatever the bursts and however
+    often ``annotate_some`` runs, each stream carries what handling the messages one by one gives
+    (payloads, send times, order), and so do the counters."""
+    import random
+
+    from pagstream.analyzers.live import Analyzer
+    from pagstream.analyzers.model_files import load_models
+
+    models = load_models()
+    msgs = _replayed([FOUR[0], FOUR[1], FOUR[3]], faults=True)
+
+    def by_stream(outs: dict[str, list]) -> dict:
+        split = {}
+        for robot, items in outs.items():
+            for s, d, att in items:
+                sub = s if s != "log" else "log-grammar" if b'"grammar #' in d else "log-annotation"
+                split.setdefault((robot, sub), []).append((d, att))
+        return split
+
+    def analyzer(outs: dict[str, list], defer: bool) -> Analyzer:
+        emit = lambda r, s, d, lt, att: outs.setdefault(r, []).append((s, d, att))  # noqa: E731
+        return Analyzer(models=models, emit=emit, defer_annotations=defer)
+
+    outs: dict[str, list] = {}
+    an = analyzer(outs, False)
+    for key, data, _, att in msgs:
+        an.handle(key, data, 0, attachment=att)
+    an.close()
+    one, totals = by_stream(outs), an.totals()
+    assert {s for _, s in one} == {"grammar", "annotation", "log-grammar", "log-annotation"}
+    for seed in range(3):
+        rng = random.Random(seed)
+        outs = {}
+        an = analyzer(outs, True)
+        i, waited = 0, 0
+        while i < len(msgs):
+            n = rng.choice((1, 7, 64, 512))
+            an.handle_many([(k, d, 0, a) for k, d, _, a in msgs[i : i + n]])
+            i += n
+            waited = max(waited, an._n_later)
+            for _ in range(rng.choice((0, 0, 1, 3))):
+                an.annotate_some()
+        an.close()
+        assert waited > 0  # annotations did wait
+        assert by_stream(outs) == one and an.totals() == totals, seed
