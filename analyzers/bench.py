@@ -406,7 +406,8 @@ class _RawSink:
 
 class _OutputWatch:
     """Subscribes to an analyzer's grammar and annotations: when the first symbol and the last
-    final annotation came, which robots finished, and each symbol's publish-to-receive latency."""
+    final annotation came, which robots finished, and the publish-to-receive latency of each symbol
+    and of each (not final) annotation (from the send time of the pose that completed its symbol)."""
 
     def __init__(self, endpoint: str):
         import threading
@@ -427,6 +428,7 @@ class _OutputWatch:
         with self._lock:
             self.finals: set[str] = set()
             self.latency_ms: list[float] = []
+            self.annotation_latency_ms: list[float] = []
             self.first = self.last = 0.0
 
     def _on_grammar(self, smp) -> None:
@@ -440,10 +442,16 @@ class _OutputWatch:
                 self.latency_ms.append((now_ns - t) / 1e6)
 
     def _on_annotation(self, smp) -> None:
+        from pagstream.recorders.replay import attachment_time
+
+        now_ns = time.time_ns()
         if b'"final"' in smp.payload.to_bytes():
             with self._lock:
                 self.finals.add(str(smp.key_expr).split("/")[1])
                 self.last = time.monotonic()
+        elif (t := attachment_time(smp.attachment)) is not None:
+            with self._lock:
+                self.annotation_latency_ms.append((now_ns - t) / 1e6)
 
     def close(self) -> None:
         for x in self._subs:
@@ -492,9 +500,10 @@ class _LiveAnalyzer:
         with w._lock:
             elapsed = (w.last or time.monotonic()) - (w.first or t0)
             lat = list(w.latency_ms)
+            ann = list(w.annotation_latency_ms)
             finals = len(w.finals)
         return {"elapsed_s": elapsed, "messages_sent": sent, "finals": finals, "symbols_received": len(lat),
-                "latency_ms": _percentiles(lat)}  # fmt: skip
+                "latency_ms": _percentiles(lat), "annotation_latency_ms": _percentiles(ann)}  # fmt: skip
 
     def close(self) -> dict[str, Any]:
         """SIGINT the analyzer; the counters it prints at exit."""
@@ -577,6 +586,7 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
         for q in ("p50", "p99", "p99.9"):
             res[f"{tag}_latency_ms_{q}"] = _spread([x["latency_ms"][q] for x in rs])
             res[f"{tag}_raw_latency_ms_{q}"] = _spread([x["raw_latency_ms"][q] for x in rs])
+            res[f"{tag}_annotation_latency_ms_{q}"] = _spread([x["annotation_latency_ms"][q] for x in rs])
         res[f"{tag}_finals"] = min(x["finals"] for x in rs)
     return res
 
@@ -644,6 +654,7 @@ def format_live(res: dict[str, Any]) -> str:
         f"  paced at {res['paced_target_poses_per_s']:,.0f} poses/s, 1 pose per message:"
         f" {sp(res['paced_poses_per_s'])} poses/s; publish->grammar ms {lat('paced')}"
     )
+    lines.append(f"    publish->annotation ms {lat('paced', 'annotation_')} (made when the intake is idle)")
     lines.append(f"    raw receiver at the same pace, publish->receive ms {lat('paced', 'raw_')}")
     return "\n".join(lines)
 
