@@ -349,6 +349,16 @@ def _replay(paths: list, endpoint: str, rate: float, batch: int) -> int:
     return sum(_json.loads(rep.stdout.strip().splitlines()[-1])["sent"].values())
 
 
+def _cpu_s(pid: int) -> float:
+    """CPU time a process has used, user + system, all its threads (s, from /proc; NaN where there is none)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _rss_mb(pid: int) -> float:
     """Resident memory of a process (MB, from /proc; NaN where there is none)."""
     try:
@@ -563,12 +573,16 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
         rows: dict[str, list] = {"live": [], "batched": [], "paced": []}
         for tag, fl, r, size in plan:
             res["load_avg_1min"].append(os.getloadavg()[0])
+            c0 = _cpu_s(raw.proc.pid)
             base = raw.round(fl, r, size)
+            c1 = _cpu_s(an.proc.pid)
             run = an.round(fl, r, size)
+            cpu_raw, cpu_an = _cpu_s(raw.proc.pid) - c0, _cpu_s(an.proc.pid) - c1  # the other one idles meanwhile
             poses = n_poses if tag != "paced" else robots * len(ts)
             base_poses_per_s = base["messages_per_s"] * poses / run["messages_sent"]  # poses/s those messages carry
             rows[tag].append({**run, "poses_per_s": poses / run["elapsed_s"], "raw_poses_per_s": base_poses_per_s,
-                              "raw_latency_ms": base["latency_ms"]})  # fmt: skip
+                              "raw_latency_ms": base["latency_ms"], "cpu_us_per_pose": cpu_an / poses * 1e6,
+                              "raw_cpu_us_per_pose": cpu_raw / poses * 1e6})  # fmt: skip
         stats = an.close()
         an = None
     finally:
@@ -583,6 +597,9 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
         res[f"{tag}_poses_per_s"] = _spread([x["poses_per_s"] for x in rs])
         res[f"{tag}_raw_poses_per_s"] = _spread([x["raw_poses_per_s"] for x in rs])
         res[f"{tag}_vs_raw_zenoh"] = _spread([x["poses_per_s"] / x["raw_poses_per_s"] for x in rs])
+        res[f"{tag}_cpu_us_per_pose"] = _spread([x["cpu_us_per_pose"] for x in rs])
+        res[f"{tag}_raw_cpu_us_per_pose"] = _spread([x["raw_cpu_us_per_pose"] for x in rs])
+        res[f"{tag}_raw_cpu_vs_cpu"] = _spread([x["raw_cpu_us_per_pose"] / x["cpu_us_per_pose"] for x in rs])
         for q in ("p50", "p99", "p99.9"):
             res[f"{tag}_latency_ms_{q}"] = _spread([x["latency_ms"][q] for x in rs])
             res[f"{tag}_raw_latency_ms_{q}"] = _spread([x["raw_latency_ms"][q] for x in rs])
@@ -649,6 +666,11 @@ def format_live(res: dict[str, Any]) -> str:
             f"  {what}: {sp(res[f'{tag}_poses_per_s'])} poses/s"
             f" = {sp(res[f'{tag}_vs_raw_zenoh'], '{:.0%}')} of raw zenoh in Python, same messages, same round"
             f" ({sp(res[f'{tag}_raw_poses_per_s'])} poses/s)"
+        )
+        lines.append(
+            f"    CPU per pose (all threads of the process): {sp(res[f'{tag}_cpu_us_per_pose'], '{:.1f}')} us;"
+            f" the raw receiver's {sp(res[f'{tag}_raw_cpu_us_per_pose'], '{:.1f}')} us"
+            f" = {sp(res[f'{tag}_raw_cpu_vs_cpu'], '{:.0%}')} (what the rate ratio tends to when each has a core)"
         )
     lines.append(
         f"  paced at {res['paced_target_poses_per_s']:,.0f} poses/s, 1 pose per message:"
