@@ -80,8 +80,9 @@ class Analyzer:
         Another robot filter (``--shard``, ``--group``).
     defer_annotations : bool
         Send every robot's grammar first and make the annotations (the classifier's work, ~half of
-        the time per pose) later: ``annotate_some`` when the input queue is empty, or when more
-        than ``MAX_LATER`` symbols wait, and before anything else of the same robot (the same
+        the time per pose) later: ``annotate_some`` when the input queue is empty, at ``tick`` for
+        those that already waited at the one before, when more than ``MAX_LATER`` symbols wait,
+        and before the robot's next message other than a pose or transition (the same
         annotations, later). The zenoh intake does; ``handle`` callers need not.
 
     ``resumed`` holds the robots whose current run this analyzer took over mid-run (``--group``):
@@ -137,7 +138,7 @@ class Analyzer:
         self._defer = defer_annotations and bool(models)
         self._later: dict[str, dict[int, tuple[Any, int]]] = {}  # robot -> sample -> (attachment, log time)
         self._n_later = 0
-        self._ends: dict[str, tuple[rec.Outcome, Any, int]] = {}  # robot -> its outcome, waiting with its annotations
+        self._stale: set[str] = set()  # robots with annotations waiting at the last tick
 
     # -- faults ---------------------------------------------------------------------------
     def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
@@ -202,13 +203,8 @@ class Analyzer:
                     continue
                 if robot in pending:
                     self._push_poses(robot, pending.pop(robot))
-                if robot in later and (stream == "wrench" or robot in self._ends):  # what the kind reads, a new run
+                if robot in later and stream != "transition":  # the kind reads the wrench; a run's end
                     self.annotate(robot)
-                if self._defer and stream == "outcome" and robot in self.robots:  # the run's end waits too
-                    self._ends[robot] = (record, att, log_time)
-                    later.setdefault(robot, {})
-                    self._n_later += 1
-                    continue
                 self._attachment = att
                 self._send(robot, self._pipeline(robot).push(record, log_time), log_time)
             except Exception as err:  # a live analyzer never dies on a bad message
@@ -227,20 +223,16 @@ class Analyzer:
 
     def annotate(self, robot: str) -> None:
         """Make and send a robot's waiting annotations (each with the send and log time of the pose
-        that completed its symbol), then its waiting outcome (the run's final annotation)."""
+        that completed its symbol)."""
         waiting = self._later.pop(robot, None)
         if waiting is None:
             return
-        end = self._ends.pop(robot, None)
-        self._n_later -= len(waiting) + (end is not None)
+        self._n_later -= len(waiting)
         p = self.robots.get(robot)
         try:
             for ev in p.annotations() if p is not None else ():
                 self._attachment, log_time = waiting.get(ev.sample, (None, time.time_ns()))
                 self._send(robot, [ev], log_time)
-            if end is not None and p is not None:  # then the run's end (final annotation)
-                outcome, self._attachment, log_time = end
-                self._send(robot, p.push(outcome, log_time), log_time)
         except Exception as err:  # a live analyzer never dies on a bad message
             self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
 
@@ -297,8 +289,6 @@ class Analyzer:
         """Single poses of one robot, received in a row, through its pipeline at once
         (``RobotPipeline.push_poses``). Each output carries the send time and log time of the pose
         that completed it."""
-        if robot in self._ends:  # a run that ended: its end first
-            self.annotate(robot)
         try:
             p = self._pipeline(robot)
             if len(poses) == 1:
@@ -483,8 +473,13 @@ class Analyzer:
 
     # -- time ------------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> None:
-        """Close the runs of robots silent for longer than ``idle`` seconds and drop their state."""
+        """Close the runs of robots silent for longer than ``idle`` seconds and drop their state; make
+        the annotations that were already waiting at the last tick (``defer_annotations``: the
+        intake makes them when idle; this bounds how long they wait when it never is)."""
         now = time.monotonic() if now is None else now
+        for robot in [r for r in self._stale if r in self._later]:  # waited since the last tick: now
+            self.annotate(robot)
+        self._stale = set(self._later)
         if now - self._last_sweep >= 5.0:
             self._last_sweep = now
             self._sweep(now)

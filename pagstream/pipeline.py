@@ -85,7 +85,7 @@ class RobotPipeline:
         Bounds of the far-future check (seconds after the last accepted pose; ahead of the receive clock).
     defer_annotations : bool
         With a classifier: ``push`` returns the symbols at once and keeps their annotations for
-        ``annotations()`` (called by ``push`` of a wrench or outcome and by ``flush`` first), so a
+        ``annotations()`` (called first by ``push`` of a wrench and by ``flush``), so a
         live analyzer can send every robot's grammar before the classifier's work; each stream's
         records are the same as without.
     """

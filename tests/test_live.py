@@ -321,7 +321,7 @@ def test_a_drained_queue_gives_what_one_message_at_a_time_gives_faults_included(
 def test_annotations_made_later_are_the_ones_made_at_once():
     """``defer_annotations`` (the zenoh intake's mode): the grammar goes out first and the
     annotations when the intake is idle, a run's end after them; whatever the bursts and however
-    often ``annotate_some`` runs, each stream carries what handling the messages one by one gives
+    often ``annotate_some`` and ``tick`` run, each stream carries what handling the messages one by one gives
     (payloads, send times, order), and so do the counters."""
     import random
 
@@ -362,6 +362,8 @@ def test_annotations_made_later_are_the_ones_made_at_once():
             waited = max(waited, an._n_later)
             for _ in range(rng.choice((0, 0, 1, 3))):
                 an.annotate_some()
+            if rng.random() < 0.05:  # the serving loop's tick makes what waited since the last one
+                an.tick()
         an.close()
         assert waited > 0  # annotations did wait
         assert by_stream(outs) == one and an.totals() == totals, seed
