@@ -573,16 +573,7 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
         rows: dict[str, list] = {"live": [], "batched": [], "paced": []}
         for tag, fl, r, size in plan:
             res["load_avg_1min"].append(os.getloadavg()[0])
-            c0 = _cpu_s(raw.proc.pid)
-            base = raw.round(fl, r, size)
-            c1 = _cpu_s(an.proc.pid)
-            run = an.round(fl, r, size)
-            cpu_raw, cpu_an = _cpu_s(raw.proc.pid) - c0, _cpu_s(an.proc.pid) - c1  # the other one idles meanwhile
-            poses = n_poses if tag != "paced" else robots * len(ts)
-            base_poses_per_s = base["messages_per_s"] * poses / run["messages_sent"]  # poses/s those messages carry
-            rows[tag].append({**run, "poses_per_s": poses / run["elapsed_s"], "raw_poses_per_s": base_poses_per_s,
-                              "raw_latency_ms": base["latency_ms"], "cpu_us_per_pose": cpu_an / poses * 1e6,
-                              "raw_cpu_us_per_pose": cpu_raw / poses * 1e6})  # fmt: skip
+            rows[tag].append(_live_round(raw, an, fl, r, size, n_poses if tag != "paced" else robots * len(ts)))
         stats = an.close()
         an = None
     finally:
@@ -593,6 +584,26 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
     expected = rounds * n_poses + n_poses + rounds * robots * len(ts)
     res.update({"live_poses_in": tot["poses"], "live_lost": expected - tot["poses"], "live_gaps": tot["lost"],
                 "live_faults": tot["faults"]})  # fmt: skip
+    _live_spreads(res, rows)
+    return res
+
+
+def _live_round(raw: _RawSink, an: _LiveAnalyzer, fleet: list, rate: float, batch: int, poses: int) -> dict[str, Any]:
+    """One replay into the raw receiver, then the same into the analyzer: rates, latencies and the
+    CPU time each process spent (the other one idles meanwhile)."""
+    c0 = _cpu_s(raw.proc.pid)
+    base = raw.round(fleet, rate, batch)
+    c1 = _cpu_s(an.proc.pid)
+    run = an.round(fleet, rate, batch)
+    cpu_raw, cpu_an = _cpu_s(raw.proc.pid) - c0, _cpu_s(an.proc.pid) - c1
+    base_poses_per_s = base["messages_per_s"] * poses / run["messages_sent"]  # poses/s those messages carry
+    return {**run, "poses_per_s": poses / run["elapsed_s"], "raw_poses_per_s": base_poses_per_s,
+            "raw_latency_ms": base["latency_ms"], "cpu_us_per_pose": cpu_an / poses * 1e6,
+            "raw_cpu_us_per_pose": cpu_raw / poses * 1e6}  # fmt: skip
+
+
+def _live_spreads(res: dict[str, Any], rows: dict[str, list]) -> None:
+    """Median and [min-max] over the rounds of every figure, into ``res``."""
     for tag, rs in rows.items():
         res[f"{tag}_poses_per_s"] = _spread([x["poses_per_s"] for x in rs])
         res[f"{tag}_raw_poses_per_s"] = _spread([x["raw_poses_per_s"] for x in rs])
@@ -605,7 +616,6 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
             res[f"{tag}_raw_latency_ms_{q}"] = _spread([x["raw_latency_ms"][q] for x in rs])
             res[f"{tag}_annotation_latency_ms_{q}"] = _spread([x["annotation_latency_ms"][q] for x in rs])
         res[f"{tag}_finals"] = min(x["finals"] for x in rs)
-    return res
 
 
 def bench_memory(run, total: int = 1_000_000, first: int = 100_000) -> dict[str, Any]:
