@@ -650,6 +650,7 @@ class KindTracker:
         self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._one_t: list[int] = []  # single poses, made into one array chunk when needed
         self._one_pq: list[tuple[float, ...]] = []
+        self._queued = 0  # poses in _pending and _one_t
         self._first: str | None = None
         self._next: int | None = None
         self.kind, self.scores = "", {}
@@ -659,6 +660,7 @@ class KindTracker:
         t = np.asarray(t, dtype=np.int64).reshape(-1)
         if t.size:
             self._chunk_singles()
+            self._queued += t.size
             self._pending.append(
                 (t, np.asarray(xyz, dtype=float).reshape(-1, 3), np.asarray(quat, dtype=float).reshape(-1, 4))
             )
@@ -668,6 +670,7 @@ class KindTracker:
         pipeline's per-pose path; the same as ``push([t], [xyz], [quat])``."""
         self._one_t.append(t)
         self._one_pq.append((*xyz, *quat))
+        self._queued += 1
 
     def _chunk_singles(self) -> None:
         if self._one_t:
@@ -692,6 +695,7 @@ class KindTracker:
         t, p, q = self._pending[0]
         k = t.size if need is None else min(need, t.size)
         self._feats.push(t[:k], p[:k], q[:k])
+        self._queued -= k
         self._pending = [] if k == t.size else [(t[k:], p[k:], q[k:])]
 
     def _evaluate(self) -> None:
@@ -723,7 +727,7 @@ class KindTracker:
                     self._integrate(upto)
                     self._evaluate()
                     self._next = t + int(self.every_s * 1e9)
-            elif len(self._one_t) + sum(t.size for t, _, _ in self._pending) > MAX_QUEUED:
+            elif self._queued > MAX_QUEUED:
                 self._integrate(upto)
             out.append(replace(a, kind=self.kind, kind_scores=dict(self.scores)) if self.kind else a)
         return out
