@@ -697,6 +697,10 @@ def serve(a, models: dict | None, encoding) -> int:
             defer_annotations=not a.mcap and not getattr(a, "ros2", False),  # the intake thread makes them when idle
         )  # fmt: skip
         load_kernels()  # before the first pose arrives
+        if models and "kind" in models:
+            from pagstream.kind import load_forest_kernel
+
+            load_forest_kernel()
         _freeze_startup_objects()
         try:
             if a.mcap:

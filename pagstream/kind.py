@@ -27,6 +27,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.ensemble import RandomForestClassifier
@@ -52,6 +53,7 @@ __all__ = [
     "run_features",
     "default_forest",
     "TreeEnsemble",
+    "load_forest_kernel",
     "default_columns",
     "kind_matrix",
     "KindTracker",
@@ -435,22 +437,56 @@ class TreeEnsemble:
 
     def predict_proba(self, X) -> np.ndarray:
         """Mean over trees of each tree's leaf class fractions, shape (n, classes). Features are
-        compared in float32, as scikit-learn's trees do; NaN follows each split's learned side."""
-        X = np.asarray(X, dtype=np.float32).astype(np.float64)
-        n, k = X.shape[0], self.roots.size
-        node = np.broadcast_to(self.roots, (n, k)).copy()
-        rows = np.arange(n)[:, None]
-        for _ in range(self.depth):
-            inner = self.left[node] >= 0
-            if not inner.any():
-                break
-            x = X[rows, self.feature[node]]
-            go_left = np.where(np.isnan(x), self.nan_left[node], x <= self.threshold[node])
-            node = np.where(inner, np.where(go_left, self.left[node], self.right[node]), node)
-        out = np.zeros((n, self.value.shape[1]))
-        for j in range(k):  # tree order, as the forest adds them
-            out += self.value[node[:, j]]
-        return out / k
+        compared in float32, as scikit-learn's trees do; NaN follows each split's learned side.
+        Compiled (numba): every node and feature index is checked before it is read, and a walk
+        stops after as many steps as the forest has nodes, so a corrupt model file gives a
+        ``ValueError``, never a read outside the arrays."""
+        X = np.ascontiguousarray(np.asarray(X, dtype=np.float32), dtype=np.float64)
+        if X.ndim != 2:
+            raise ValueError(f"kind forest: expected a 2-D feature array, got shape {X.shape}")
+        out = np.zeros((X.shape[0], self.value.shape[1]))
+        arrays = (self.left, self.right, self.feature, self.threshold, self.nan_left, self.value, self.roots)
+        if _forest_kernel(X, *(np.ascontiguousarray(a) for a in arrays), out) != 0:
+            raise ValueError("kind forest: the model's tree arrays are inconsistent (corrupt model file?)")
+        return out / self.roots.size
+
+
+@numba.njit(cache=True, nogil=True)
+def _forest_kernel(X, left, right, feature, threshold, nan_left, value, roots, out) -> int:
+    """Sum over trees, in tree order, of the leaf class fractions of each row of ``X`` into ``out``
+    (n, classes); 0, or -1 on inconsistent arrays (checked before every read)."""
+    m = left.shape[0]
+    if (right.shape[0] != m or feature.shape[0] != m or threshold.shape[0] != m or nan_left.shape[0] != m
+            or value.shape[0] != m or out.shape[0] != X.shape[0] or out.shape[1] != value.shape[1]):  # fmt: skip
+        return -1
+    for i in range(X.shape[0]):
+        for j in range(roots.shape[0]):
+            node = roots[j]
+            steps = 0
+            while True:
+                if node < 0 or node >= m or steps > m:
+                    return -1
+                if left[node] < 0:
+                    break
+                f = feature[node]
+                if f < 0 or f >= X.shape[1]:
+                    return -1
+                x = X[i, f]
+                go_left = nan_left[node] if np.isnan(x) else x <= threshold[node]
+                node = left[node] if go_left else right[node]
+                steps += 1
+            for c in range(value.shape[1]):
+                out[i, c] += value[node, c]
+    return 0
+
+
+def load_forest_kernel() -> None:
+    """Load the compiled forest kernel now rather than at a robot's first contact (from numba's
+    cache a few tenths of a second; the first compile on a new install a few seconds)."""
+    leaf = np.full(1, -1, np.int64)
+    one = TreeEnsemble(np.zeros(1), leaf, leaf, np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool),
+                       np.ones((1, 1)), np.zeros(1, np.int64), 0)  # fmt: skip
+    one.predict_proba(np.zeros((1, 1)))
 
 
 def default_forest(random_state: int = 0) -> RandomForestClassifier:

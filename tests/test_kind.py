@@ -351,3 +351,25 @@ def test_runs_without_kinds_give_an_empty_matrix():
     s = KindSettings()
     X, y, groups = kind_matrix([], s)
     assert X.shape == (0, s.features().width) and y.size == 0 == groups.size
+
+
+def test_compiled_forest_equals_scikit_learn_and_refuses_corrupt_trees():
+    from sklearn.ensemble import RandomForestClassifier
+
+    from pagstream.kind import TreeEnsemble
+
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(200, 12)), rng.integers(0, 3, 200)
+    X[rng.random(X.shape) < 0.05] = np.nan
+    forest = RandomForestClassifier(50, max_features=0.3, random_state=0).fit(X, y)
+    trees = TreeEnsemble.from_forest(forest)
+    Xt = rng.normal(size=(300, 12))
+    Xt[rng.random(Xt.shape) < 0.1] = np.nan
+    assert np.array_equal(trees.predict_proba(Xt), forest.predict_proba(Xt))
+    with pytest.raises(ValueError, match="inconsistent"):
+        trees.predict_proba(Xt[:, :5])  # fewer features than the trees split on
+    for corrupt in (10**9, int(trees.roots[0])):  # a child outside the arrays; a cycle back to the root
+        bad = TreeEnsemble.from_forest(forest)
+        bad.left[bad.left >= 0] = corrupt
+        with pytest.raises(ValueError, match="inconsistent"):
+            bad.predict_proba(Xt[:1])
