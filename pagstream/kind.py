@@ -555,7 +555,11 @@ class KindClassifier(ClassifierMixin, BaseEstimator):
     def axis_proba(self, X) -> np.ndarray:
         """P(sign) per axis, shape (n, axes, 3): columns -, 0, + (signed-axis kinds only)."""
         check_is_fitted(self)
-        X = validate_data(self, X, reset=False, ensure_all_finite="allow-nan")
+        return self._axis_proba(validate_data(self, X, reset=False, ensure_all_finite="allow-nan"))
+
+    def _axis_proba(self, X: np.ndarray) -> np.ndarray:
+        """``axis_proba`` of an already validated float array (the live path: scikit-learn's
+        validation costs ~0.3 ms a call, more than the forests)."""
         Xc = self._cols(X)
         out = np.zeros((X.shape[0], len(self.axes_), 3))
         for j, est in enumerate(self.estimators_ if self.axes_ else []):
@@ -737,8 +741,8 @@ class KindTracker:
     def _evaluate(self) -> None:
         X = self._feats.features()[None, :]
         m = self.model
-        if m.axes_:
-            p = m.axis_proba(X)
+        if m.axes_ and X.shape[1] == m.n_features_in_:
+            p = m._axis_proba(X)
             self.kind = str(m.predict_from_axes(p)[0])
             self.scores = {a: float(v) for a, v in zip(m.axes_, (p[0, :, 2] - p[0, :, 0]).tolist(), strict=True)}
         else:
