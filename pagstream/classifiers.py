@@ -33,7 +33,6 @@ from .records import Annotation
 __all__ = [
     "make_behavior_model",
     "make_outcome_model",
-    "make_kind_model",
     "window_features",
     "WindowFeatures",
     "BehaviorTracker",
@@ -55,11 +54,6 @@ def make_outcome_model(base: int = 19, n_phases: int = 8, C: float = 0.1) -> Pip
         StandardScaler(),
         SVC(kernel="linear", C=C, class_weight="balanced"),
     )
-
-
-def make_kind_model(base: int = 19, n_phases: int = 4, C: float = 1.0) -> Pipeline:
-    """Failure kind of a failed run's grammar: the same profile, a one-vs-one linear SVM."""
-    return make_pipeline(PhaseHistogram(n_phases=n_phases, n_symbols=base), StandardScaler(), SVC(kernel="linear", C=C))
 
 
 def _linear_parts(pipe: Pipeline, start: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
