@@ -9,6 +9,17 @@ import pyarrow as pa
 from rerun.chunk import RrdReader
 
 
+def file_sink(path: Path, recording_id: str):
+    """A ``RerunSink`` writing a recording to the .rrd file ``path`` (close it before reading back)."""
+    import rerun as rr
+
+    from pagstream.analyzers.rerun_sink import RerunSink
+
+    stream = rr.RecordingStream("pagstream", recording_id=recording_id)
+    stream.save(path)
+    return RerunSink(stream)
+
+
 def store(path: Path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # files without footer (killed proxies) warn

@@ -6,18 +6,16 @@ import json
 import jsonschema
 import numpy as np
 import pytest
-import rerun as rr
 
 from pagstream import records as rec
 from pagstream.analyzers.live import Analyzer
 from pagstream.analyzers.model_files import load_models
-from pagstream.analyzers.rerun_sink import RerunSink
 from pagstream.errors import DecodeError
 from pagstream.recorders.replay import fleet_plan, replay_schedule
 from pagstream.recorders.sources import read_run
 
 from .conftest import RECORDINGS
-from .rrd import ns, rows, store
+from .rrd import file_sink, ns, rows, store
 
 TWO = [RECORDINGS / "20160930-HIRO_ERROR-06.mcap", RECORDINGS / "XX.mcap"]
 
@@ -69,9 +67,7 @@ def _poses_with_faults(run):
 
 def _analyze(messages, rrd):
     outs = []
-    rec = rr.RecordingStream("pagstream", recording_id="batches")
-    rec.save(rrd)
-    sink = RerunSink(rec)
+    sink = file_sink(rrd, "batches")
     an = Analyzer(models=load_models(), emit=lambda r, s, d, lt, att: outs.append((r, s, d)), sink=sink)
     for key, data in messages:
         an.handle(key, data, 0)

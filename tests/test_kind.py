@@ -256,19 +256,13 @@ def test_annotation_json_keeps_old_fields_and_adds_the_kind():
 
 
 def test_rerun_carries_kind_predicted_and_axis_scores(models, synthetic, tmp_path):
-    from pagstream.analyzers.rerun_sink import RerunSink
-
-    from .rrd import rows, store
+    from .rrd import file_sink, rows, store
 
     _, test = synthetic
     run = next(lr.run for lr in test if lr.run.kind == "-y+r")
     res = analyze_run(run, _pipeline(models))
-    import rerun as rr
-
     out = tmp_path / "kind.rrd"
-    stream = rr.RecordingStream("pagstream", recording_id="kind")
-    stream.save(out)
-    sink = RerunSink(stream)
+    sink = file_sink(out, "kind")
     sink.log_run("arm", run, res)
     sink.close()
     s = store(out)

@@ -9,12 +9,11 @@ from collections import Counter
 
 import numpy as np
 import pytest
-import rerun as rr
 from rerun.chunk import RrdReader
 
 from pagstream import Run, encode, records
 from pagstream.analyzers.processes import free_port
-from pagstream.analyzers.rerun_sink import RerunSink, RerunTarget, entity_name
+from pagstream.analyzers.rerun_sink import RerunTarget, entity_name
 from pagstream.analyzers.review import rerun_binary, review
 from pagstream.cli import main
 from pagstream.codemap import codemap_image, symbol_palette
@@ -23,7 +22,7 @@ from pagstream.recorders.mcap_io import write_run
 from pagstream.recorders.sources import read_run, read_runs
 
 from .conftest import REAL_SUCCESS
-from .rrd import ns, rows, store
+from .rrd import file_sink, ns, rows, store
 
 S02 = "/robots/20121127-HIROSA-S-02"
 
@@ -130,9 +129,7 @@ def test_nan_samples_are_refused_once_counted_and_skipped_by_the_grammar(tmp_pat
     result = analyze_run(bad, RobotPipeline())
     assert result.faults == {"nonfinite": 3, "jump": 1}
     out = tmp_path / "nan.rrd"
-    stream = rr.RecordingStream("pagstream", recording_id="nan")
-    stream.save(out)
-    sink = RerunSink(stream)
+    sink = file_sink(out, "nan")
     sink.log_run("r", bad, result)
     sink.close()
     assert sink.warnings == {}
@@ -145,9 +142,7 @@ def test_nan_samples_are_refused_once_counted_and_skipped_by_the_grammar(tmp_pat
 
 
 def test_a_bad_value_is_a_warning_not_a_crash(tmp_path, caplog):
-    stream = rr.RecordingStream("pagstream", recording_id="bad")
-    stream.save(tmp_path / "bad.rrd")
-    sink = RerunSink(stream)
+    sink = file_sink(tmp_path / "bad.rrd", "bad")
     with caplog.at_level(logging.WARNING):
         for i in range(3):
             sink.log_symbol("r", i, i, i, symbol=500, base=19)  # no such symbol
@@ -162,9 +157,7 @@ def test_live_rows_give_the_same_rows_as_columns(tmp_path):
     run = read_run(REAL_SUCCESS)
     g = run.encode()
     out = tmp_path / "live.rrd"
-    stream = rr.RecordingStream("pagstream", recording_id="live")
-    stream.save(out)
-    sink = RerunSink(stream)
+    sink = file_sink(out, "live")
     k = 0
     tr = list(run.transitions)
     for i in range(run.t.size):
