@@ -158,10 +158,18 @@ def _estimator_scores(
     rebuilt on each training fold, which is all it ever sees)."""
 
     def fold_predict(tr: np.ndarray, te: np.ndarray) -> np.ndarray:
+        seen = np.unique(y[tr])
+        if seen.size < 2:  # a small set's training fold with one label: that label is all it can say
+            return np.full(te.size, seen[0], dtype=object)
         m = clone(est)
         if nested:
             m.set_params(cv=inner_cv(y[tr]))
-        return m.fit(X[tr], y[tr]).predict(X[te])
+        try:
+            return m.fit(X[tr], y[tr]).predict(X[te])
+        except ValueError:
+            if not nested:
+                raise
+            return clone(est.estimator).fit(X[tr], y[tr]).predict(X[te])  # every inner fit failed
 
     return _cv_scores(fold_predict, y, ks, repeats)
 
@@ -263,16 +271,19 @@ def protocol(
 
 
 def format_protocol(rows: list[dict[str, Any]]) -> str:
-    """The table, with the paper's published figures beside the rows they correspond to."""
-    lines = [
-        f"{'task':<9} {'set':<4} {'enc':<4} {'method':<26} {'n':>4} {'avg':>6} {'min':>6} {'max':>6} {'bal.':>6}  paper"
-    ]
+    """The table, with the paper's published figures beside the rows they correspond to (HIRO's
+    data sets only: the paper measured nothing else)."""
+    w = max([4] + [len(r["dataset"]) for r in rows])
+    head = f"{'task':<9} {'set':<{w}} {'enc':<4} {'method':<26} {'n':>4}"
+    lines = [f"{head} {'avg':>6} {'min':>6} {'max':>6} {'bal.':>6}  paper"]
+    paper_sets = {n for names in DATASETS.values() for n in names}
     for r in rows:
         paper = ""
-        if r["encoder"] == "FF" and r["method"].endswith("svc-linear") and r["method"].startswith("paper"):
-            paper = f"{PAPER[r['task']]:.0%} (overall avg)"
+        method = r["method"]
+        if r["encoder"] == "FF" and method.startswith("paper") and method.endswith("svc-linear"):
+            paper = f"{PAPER[r['task']]:.0%} (overall avg)" if r["dataset"] in paper_sets else ""
         lines.append(
-            f"{r['task']:<9} {r['dataset']:<4} {r['encoder']:<4} {r['method']:<26} {r['n']:>4} "
+            f"{r['task']:<9} {r['dataset']:<{w}} {r['encoder']:<4} {method:<26} {r['n']:>4} "
             f"{r['avg']:6.1%} {r['min']:6.1%} {r['max']:6.1%} {r['balanced_avg']:6.1%}  {paper}"
         )
     return "\n".join(lines)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 from sklearn.dummy import DummyClassifier
-from sklearn.exceptions import ConvergenceWarning
+from sklearn.exceptions import ConvergenceWarning, FitFailedWarning
 from sklearn.linear_model import LogisticRegression
 from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold
 from sklearn.pipeline import make_pipeline
@@ -82,11 +82,15 @@ def data_hash(runs: Sequence[LabelledRun]) -> str:
 def expected_fit_warnings() -> Iterator[None]:
     """Silence the warnings that small, unbalanced robot data sets give by design, and only those:
     unconverged linear models (``ConvergenceWarning``), classes with fewer members than folds, and
-    balanced accuracy on a fold that lacks a class."""
+    balanced accuracy on a fold that lacks a class or has a single one, and grid-search fits that fail
+    on an inner training fold with a single class (the search keeps the others)."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=ConvergenceWarning)
         warnings.filterwarnings("ignore", message="The least populated class in y", category=UserWarning)
         warnings.filterwarnings("ignore", message="y_pred contains classes not in y_true", category=UserWarning)
+        warnings.filterwarnings("ignore", message="A single label was found", category=UserWarning)
+        warnings.filterwarnings("ignore", category=FitFailedWarning)
+        warnings.filterwarnings("ignore", message="One or more of the test scores are non-finite", category=UserWarning)
         yield
 
 

@@ -157,3 +157,12 @@ def test_a_behavior_model_with_the_old_window_features_is_refused_in_one_line(tw
     models["behavior"].tracker.__dict__.pop("_linear_cache", None)
     with pytest.raises(ModelError, match="older window features: retrain"):
         RollingClassifier.from_models(models).push(1, 0)
+
+
+def test_the_paper_protocol_on_a_tiny_foreign_set_gives_its_table_without_library_noise(tmp_path):
+    write_task(two_phase(2, 7), tmp_path / "runs")  # 4 segments: some training folds hold one label
+    r = run("evaluate", str(tmp_path / "runs"), "--protocol", "paper", "--ks", "2,3", "--repeats", "2")
+    assert r.returncode == 0, r.stderr
+    assert "Warning" not in r.stderr and "Traceback" not in r.stderr, r.stderr
+    rows = [ln.split() for ln in r.stdout.splitlines() if ln.startswith("behavior")]
+    assert rows and all(ln[-1].endswith("%") for ln in rows)  # no paper figure beside another task's rows
