@@ -477,7 +477,10 @@ class Ros2Input:
             tf = self._tf.get(robot)
             if tf is None:
                 tf = self._tf[robot] = TfFollower(self.frame, self.base_frame)
+            before = tf.skipped
             items = tf.add(msg.transforms, static=static, fallback_ns=sent)
+            if tf.skipped > before:
+                self.fault(robot, "tf chain unknown", tf.missing)
         else:
             items = []
             for h, p, q in pose_items(msgtype, msg, self.frame):

@@ -29,6 +29,7 @@ them without a size bound. (MCAP chunk compression is fine: ``SafeMcapReader`` b
 
 from __future__ import annotations
 
+import logging
 import os
 import struct
 from array import array
@@ -46,6 +47,8 @@ from pagstream.records import robot_name
 from pagstream.run import Run
 
 from .mcap_io import SafeMcapReader, read_error
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "RosOptions",
@@ -553,11 +556,18 @@ def _chain_poses(bag: _Bag, opts: RosOptions, dynamic: str, trans_topic: str | N
     if not moving:
         raise InputError(f"{bag.name}: the chain from {opts.base_frame} to {opts.frame} is static: no motion")
     use_log = any(min(links[e].stamp) <= 0 for e in moving)
-    poses = _walk(links, statics, moving, down_base, down_tool, use_log)
+    poses, unknown = _walk(links, statics, moving, down_base, down_tool, use_log)
     if not len(poses[0]):
         raise InputError(f"{bag.name}: no time at which every link from {opts.base_frame} to {opts.frame} is known")
     path = " -> ".join(_names(opts.base_frame, down_base, down_tool))
     meta = {"ros_frame": opts.frame, "ros_base_frame": opts.base_frame, "ros_tf_chain": path}
+    if unknown:
+        late = max(moving, key=lambda e: min(links[e].log if use_log else links[e].stamp))
+        meta["ros_tf_unknown_times"] = str(unknown)
+        log.warning(
+            "%s: %d pose time(s) skipped: before the first transform of %s -> %s on %s, the chain %s is not known",
+            bag.name, unknown, *late, dynamic, path,
+        )  # fmt: skip
     if static:
         meta["ros_static_topic"] = static
     return (*poses, opts.base_frame), trans, meta
@@ -582,6 +592,8 @@ class TfFollower:
         self.static: dict[tuple[str, str], np.ndarray] = {}
         self._chain: tuple[list, list] | None = None
         self._links = 0
+        self.skipped = 0  # stamps on the chain's links that gave no pose: some link not known yet
+        self.missing = ""  # what was missing at the last skip
 
     def add(self, transforms, *, static: bool = False, fallback_ns: int = 0) -> list[tuple]:
         if self.base_frame is None:
@@ -603,14 +615,23 @@ class TfFollower:
             if not static and key in on_chain:
                 t = _ns(tf.header.stamp)
                 stamps[t if t > 0 else fallback_ns] = None
-        if self._chain is None or not stamps:
+        if self._chain is None:
+            self._skip(0 if static else len({_ns(tf.header.stamp) for tf in transforms}), "a chain")
+            return []
+        if not stamps:
             return []
         down_base, down_tool = self._chain
         pose = {e: self.latest.get(e, self.static.get(e)) for e in down_base + down_tool}
         if any(v is None for v in pose.values()):
+            self._skip(len(stamps), ", ".join(f"{a} -> {b}" for (a, b), v in pose.items() if v is None))
             return []
         out = _compose(_inverse(_compose_down(pose, down_base, 1)), _compose_down(pose, down_tool, 1))[0]
         return [(t, tuple(out[:3].tolist()), tuple(out[3:].tolist()), self.base_frame) for t in stamps]
+
+    def _skip(self, n: int, what: str) -> None:
+        if n:
+            self.skipped += n
+            self.missing = f"no transform yet for {what} from {self.base_frame} to {self.frame}"
 
 
 class _Transforms:
@@ -627,9 +648,10 @@ def _names(base: str, down_base: list[tuple[str, str]], down_tool: list[tuple[st
 
 
 def _walk(links, statics, moving, down_base, down_tool, use_log: bool):
-    """``(stamps, logs, xyz, quat)``: one pose per distinct time of a moving link's transforms, each
-    link at its latest transform at or before that time (equal times: the last in the bag); the
-    log time of a pose is the latest log time of the transforms it was composed from."""
+    """``((stamps, logs, xyz, quat), skipped)``: one pose per distinct time of a moving link's
+    transforms, each link at its latest transform at or before that time (equal times: the last in
+    the bag); the log time of a pose is the latest log time of the transforms it was composed from.
+    ``skipped``: the times before every moving link has a transform (no pose can be composed)."""
     when = {e: np.frombuffer(links[e].log if use_log else links[e].stamp, dtype=np.int64) for e in moving}
     times = np.unique(np.concatenate(list(when.values())))
     known = np.ones(times.size, dtype=bool)
@@ -648,8 +670,8 @@ def _walk(links, statics, moving, down_base, down_tool, use_log: bool):
     out = _compose(_inverse(_compose_down(pose, down_base, n)), _compose_down(pose, down_tool, n))
     t, logs = times[known], logs[known]
     if use_log:  # stamps 0: every time is the log time (see _clock)
-        return np.zeros(n, dtype=np.int64), t, out[:, :3], out[:, 3:]
-    return t, logs, out[:, :3], out[:, 3:]
+        return (np.zeros(n, dtype=np.int64), t, out[:, :3], out[:, 3:]), int(times.size - n)
+    return (t, logs, out[:, :3], out[:, 3:]), int(times.size - n)
 
 
 # -- rigid transforms: (n, 7) arrays of x y z qx qy qz qw (quaternions x, y, z, w) -------------------

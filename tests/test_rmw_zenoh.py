@@ -435,7 +435,8 @@ def test_live_tf_chains_at_two_rates_equal_the_bag_rule(tmp_path, base):
 
     bag = tmp_path / "tree.mcap"
     write_tree_bag(bag, behavior=False)
-    src = rz.Ros2Input(pose_topic="/tf", frame="tool0", base_frame=base)
+    faults = []
+    src = rz.Ros2Input(pose_topic="/tf", frame="tool0", base_frame=base, fault=lambda *f: faults.append(f))
     poses = []
     with open(bag, "rb") as f:
         for _, ch, m in make_reader(f).iter_messages(log_time_order=False):
@@ -446,3 +447,4 @@ def test_live_tf_chains_at_two_rates_equal_the_bag_rule(tmp_path, base):
     assert t == want.t.tolist() and {p["frame_id"] for p in poses} == {base}
     assert [list(p["pose"]["position"].values()) for p in poses] == want.xyz.tolist()
     assert [list(p["pose"]["orientation"].values()) for p in poses] == want.quat.tolist()
+    assert [f[1] for f in faults] == ["tf chain unknown"]  # the link1 stamp before tool0's first transform

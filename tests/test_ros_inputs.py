@@ -156,6 +156,14 @@ def test_tf_chain_is_the_default_tf_topic_and_frames_without_a_base_keep_todays_
     assert np.allclose(alone.xyz, [tool_pose(int(t))[0] for t in TOOL_T])
 
 
+def test_times_before_every_link_of_the_chain_is_known_are_counted_and_said(tmp_path, caplog):
+    bag = tmp_path / "tf.mcap"
+    write_tf_bag(bag)  # link1 moves from 5.000 s, tool0 from 5.003 s: the first link1 stamp has no pose
+    got = ros_run(bag, RosOptions(frame="tool0", base_frame="base_link"))
+    assert got.metadata["ros_tf_unknown_times"] == "1"
+    assert f"{bag}: 1 pose time(s) skipped: before the first transform of link2 -> tool0 on /tf" in caplog.text
+
+
 @pytest.mark.parametrize(
     "extra,needles",
     [
