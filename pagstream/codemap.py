@@ -2,27 +2,20 @@
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Sequence
 
 import numpy as np
 
 __all__ = ["symbol_palette", "codemap_image", "codemap_order", "behavior_palette", "extend_palette", "behavior_colors"]
 
-_TAB10 = np.array(
-    [
-        (31, 119, 180),
-        (255, 127, 14),
-        (44, 160, 44),
-        (214, 39, 40),
-        (148, 103, 189),
-        (140, 86, 75),
-        (227, 119, 194),
-        (188, 189, 34),
-        (23, 190, 207),
-        (127, 127, 127),
-    ],
-    dtype=np.uint8,
+_BEHAVIOR_COLOURS = (
+    *((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)),
+    *((140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207)),
+    *((174, 199, 232), (255, 187, 120), (152, 223, 138), (255, 152, 150), (197, 176, 213)),
+    *((196, 156, 148), (247, 182, 210), (219, 219, 141), (158, 218, 229)),
 )
+"""Matplotlib's tab20 without its greys (grey is "no behavior"): dark hues, then their light ones."""
 _NONE = (150, 150, 150)
 
 
@@ -63,23 +56,30 @@ def codemap_order(outcomes: Sequence[str | None], sources: Sequence[str], run_id
     return sorted(range(len(run_ids)), key=lambda i: (rank.get(outcomes[i] or "", 2), sources[i], run_ids[i]))
 
 
+def _slot(name: str) -> int:
+    return zlib.crc32(name.encode()) % len(_BEHAVIOR_COLOURS)
+
+
 def behavior_palette(names: Sequence[str]) -> dict[str, tuple[int, int, int]]:
-    """A colour per behavior name: the task's names in sorted order take distinct colours (ten
-    before any repeats), so the same task looks the same in every review; ``""`` (none) is grey."""
-    known = sorted({n for n in names if n})
-    pal = {n: tuple(int(v) for v in _TAB10[i % len(_TAB10)]) for i, n in enumerate(known)}
-    pal[""] = _NONE
-    return pal  # type: ignore[return-value]
+    """A colour per behavior name, chosen by the name (a CRC-32 of it picks one of 18), so a name
+    has the same colour in every task where no other name of the task took it first (in sorted
+    order, the next free colour then); the names of one task always differ in colour (up to 18);
+    ``""`` (none) is grey."""
+    pal: dict[str, tuple[int, int, int]] = {"": _NONE}
+    for n in sorted({n for n in names if n}):
+        extend_palette(pal, n)
+    return pal
 
 
 def extend_palette(palette: dict[str, tuple[int, int, int]], name: str) -> tuple[int, int, int]:
-    """The colour of ``name``, adding it (the next colour not yet in ``palette``) when new: a
-    behavior first seen live gets its own colour and earlier ones keep theirs."""
+    """The colour of ``name``, adding it when new (its own colour, or the next one not yet in
+    ``palette``): a behavior first seen live gets a colour and earlier ones keep theirs."""
     if name not in palette:
         used = set(palette.values())
-        free = [tuple(int(v) for v in c) for c in _TAB10 if tuple(int(v) for v in c) not in used]
-        palette[name] = free[0] if free else tuple(int(v) for v in _TAB10[len(palette) % len(_TAB10)])
-    return palette[name]  # type: ignore[return-value]
+        k = len(_BEHAVIOR_COLOURS)
+        free = [_BEHAVIOR_COLOURS[(_slot(name) + i) % k] for i in range(k)]
+        palette[name] = next((c for c in free if c not in used), free[0])
+    return palette[name]
 
 
 def behavior_colors(names: Sequence[str], palette: dict[str, tuple[int, int, int]] | None = None) -> np.ndarray:

@@ -302,3 +302,14 @@ def test_analyze_rerun_sends_the_review_blueprint_in_few_chunks_with_the_review_
         rows(a, "/robots/hiro/trajectory").column(pos).to_pylist()
         == rows(b, "/robots/hiro/trajectory").column(pos).to_pylist()
     )
+
+
+def test_behavior_colours_follow_the_name_across_tasks_and_differ_within_one():
+    from pagstream.codemap import behavior_palette
+
+    tasks = [["hover"], ["press", "retract"], ["hover", "descend", "press"], ["reach", "grasp", "lift", "carry"]]
+    pals = [behavior_palette(t) for t in tasks]
+    assert pals[0]["hover"] == pals[2]["hover"] and pals[1]["press"] == pals[2]["press"]
+    many = [f"phase {i}" for i in range(18)]
+    assert len(set(behavior_palette(many).values())) == 19, "18 names, 18 colours, and grey for none"
+    assert all(p[""] == (150, 150, 150) and p[""] not in [c for n, c in p.items() if n] for p in pals)
