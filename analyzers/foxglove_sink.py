@@ -10,8 +10,9 @@ works live and back. Inputs are forwarded as received (a message the analyzer re
 shown as it arrived, as in ``--record``). MCAP files stay with pagstream's writer: the SDK's closes
 chunks by size only, while ``recover`` relies on chunks closed twice a second.
 
-The server binds 127.0.0.1 unless told otherwise. Channels are opened when a robot's stream first
-appears (advertised to every client then) and at most ``max_channels`` stay open: the least
+The server binds 127.0.0.1 unless told otherwise. A robot's channels, one per pagstream stream, are
+all opened (advertised to every client) when its first message arrives, so a client has subscribed
+to its grammar, annotations and outcome before their first message; at most ``max_channels`` stay open: the least
 recently used one is closed (unadvertised) to make room, so names from the network cannot grow it
 without bound. Each client has the SDK's backlog (1024 messages; the oldest are dropped for a slow
 client). Like the Rerun sink, a problem here is a warning, never a stop of the analyzer.
@@ -71,6 +72,7 @@ class FoxgloveSink:
         self.max_channels = max_channels
         self._channels: OrderedDict[str, Any] = OrderedDict()
         self._schemas: dict[str, Any] = {}
+        self._robots: OrderedDict[str, None] = OrderedDict()  # robots whose channels were opened
         self.sent = 0
         self.warnings: dict[str, int] = {}
 
@@ -101,7 +103,7 @@ class FoxgloveSink:
         try:
             ch = self._channels.get(key)
             if ch is None:
-                ch = self._open(key)
+                ch = self._open_robot(key)
             else:
                 self._channels.move_to_end(key)
             ch.log(data, log_time=log_time)
@@ -111,6 +113,24 @@ class FoxgloveSink:
             self.warnings[type(err).__name__] = n + 1
             if n == 0:
                 log.warning("foxglove: %s not sent (%s: %s); further ones are counted", key, type(err).__name__, err)
+
+    def _open_robot(self, key: str):
+        """The channel of ``key`` and, for a robot not seen yet, its other streams' channels too."""
+        from pagstream import records
+
+        try:
+            robot, _ = records.split_topic(key)
+        except records.DecodeError:
+            return self._open(key)
+        if robot not in self._robots:
+            self._robots[robot] = None
+            if len(self._robots) > self.max_channels:
+                self._robots.popitem(last=False)
+            for stream in records.RECORDS:
+                other = records.key(robot, stream)
+                if other != key and other not in self._channels:
+                    self._open(other)
+        return self._open(key)
 
     def _open(self, key: str):
         from pagstream.recorders.mcap_io import schema_for, schema_text

@@ -134,6 +134,8 @@ def test_a_websocket_client_receives_the_live_channels_as_the_mcap_output_has_th
     for topic in ("/pag/hiro/grammar", "/pag/hiro/annotation", "/pag/hiro/pose"):
         live = got[topic]
         assert live == saved[topic][len(saved[topic]) - len(live) :], topic
+    for topic in ("/pag/hiro/grammar", "/pag/hiro/annotation", "/pag/hiro/outcome"):
+        assert got.get(topic) == saved[topic], f"{topic}: advertised with the robot's first message, none missed"
     assert closed, "the server closes the connection when the analyzer stops"
     assert client.other == [], "no other status or error from the server"
 
