@@ -254,7 +254,8 @@ class RerunSink:
                 "encoder": encoder,
                 "base": str(base),
                 "symbols": str(result.grammar.symbol.size),
-                "refused poses": ", ".join(f"{v} {k}" for k, v in sorted(result.faults.items())),
+                "jumps bridged (a change of reference, not motion)": str(result.faults.get("jump", "")),
+                "refused poses": ", ".join(f"{v} {k}" for k, v in sorted(result.faults.items()) if k != "jump"),
             }
             doc = "\n".join(f"- **{k}**: {v}" for k, v in facts.items() if v)
             self.rec.log(f"{root}/info", rr.TextDocument(doc, media_type="text/markdown"), static=True)
@@ -333,9 +334,10 @@ class RerunSink:
         if entity in self._robot_paths:
             self.flush_robot(entity, drop=True)  # a run ends: its buffers go (the next run makes new ones)
         with self._guard("annotations"):
+            at = _times(np.array([sample]), np.array([t_ns]), self._run_start.get(f"robots/{entity}"))
             self.rec.send_columns(
                 f"robots/{entity}/outcome/predicted",
-                indexes=_times(np.array([sample]), np.array([t_ns]), self._run_start.get(f"robots/{entity}")),
+                indexes=at,
                 columns=rr.TextLog.columns(
                     text=[f"final: {final.outcome} (p_failure {final.outcome_score:.2f})"],
                     level=["WARN" if final.outcome == "failure" else "INFO"],
@@ -344,9 +346,15 @@ class RerunSink:
             if final.kind:
                 self.rec.send_columns(
                     f"robots/{entity}/kind/predicted",
-                    indexes=_times(np.array([sample]), np.array([t_ns])),
+                    indexes=at,
                     columns=rr.TextLog.columns(text=[f"final: {final.kind}"], level=["INFO"]),
                 )
+                for name, v in final.kind_scores.items():
+                    self.rec.send_columns(
+                        f"robots/{entity}/kind/score/{entity_name(name)}",
+                        indexes=at,
+                        columns=rr.Scalars.columns(scalars=[float(v)]),
+                    )
 
     def log_codemap(self, labels: Sequence[str], rows: Sequence[np.ndarray], base: int) -> None:
         """The codemap image (static) and, beside it, which run each row is."""

@@ -267,7 +267,9 @@ def test_rerun_carries_kind_predicted_and_axis_scores(models, synthetic, tmp_pat
     sink.close()
     s = store(out)
     n_kind = sum(1 for a in res.annotations if a.kind)
-    assert rows(s, "/robots/arm/kind/score/x").num_rows == n_kind > 0
+    x = rows(s, "/robots/arm/kind/score/x")
+    assert x.num_rows == n_kind + 1 and n_kind > 0, "every annotation with a kind, and the final one"
+    assert x.column("/robots/arm/kind/score/x:Scalars:scalars").to_pylist()[-1] == [res.final.kind_scores["x"]]
     texts = rows(s, "/robots/arm/kind/predicted").column("/robots/arm/kind/predicted:TextLog:text").to_pylist()
     assert texts[-1][0] == f"final: {res.final.kind}"
 
