@@ -173,6 +173,10 @@ def review(a: argparse.Namespace) -> int:
         if t.kind in said and t not in web and not (rep.viewer_error and t in viewers)
     ]
     print(f"{len(rep.runs)} runs as entities robots/<run>" + (f"; {', '.join(where)}" if where else ""))
+    from .evaluate import encoding_summary, format_encoding_summary
+
+    faults = [{k: v for k, v in e.stats.items() if k not in ("samples", "accepted")} for e in rep.runs]
+    print(format_encoding_summary(encoding_summary(faults, enc.step, enc.max_speed)))
     if rep.warnings:
         print(f"rerun warnings: {rep.warnings}", file=sys.stderr)
     if rep.viewer_error:
@@ -437,14 +441,20 @@ def evaluate(a: argparse.Namespace) -> int:
             out["online_cv"] = ev.cross_validated_online(
                 runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, max_speed=enc.max_speed, folds=a.cv
             )
+            out["encoding"] = ev.encoding_summary([lr.faults for lr in runs], enc.step, enc.max_speed)
             if not a.json:
+                print(ev.format_encoding_summary(out["encoding"]))
                 print(ev.format_online(out["online_cv"]))
         elif a.model is not None or a.online:
             from .model_files import check_fit
 
             models = _models(a.model or [])
-            runs = ev.load_labelled(paths, *options.encoding(a, models))
+            enc = options.encoding(a, models)
+            runs = ev.load_labelled(paths, *enc)
             check_fit(models, [lr.run for lr in runs], strict=a.strict)
+            out["encoding"] = ev.encoding_summary([lr.faults for lr in runs], enc.step, enc.max_speed)
+            if not a.json:
+                print(ev.format_encoding_summary(out["encoding"]))
             if a.model is not None:
                 out["models"] = _model_scores(a, models, runs)
             if a.online:

@@ -71,9 +71,46 @@ def label_runs(
     step: float = DEFAULT_STEP,
     max_speed: float | None = None,
 ) -> list[LabelledRun]:
-    """Runs with their grammars; runs with identical trajectories kept once."""
+    """Runs with their grammars and encoding faults; runs with identical trajectories kept once."""
     speed = DEFAULT_MAX_SPEED if max_speed is None else max_speed
-    return dedupe_runs([LabelledRun(r, r.encode(encoder, base, step, max_speed=speed), step) for r in runs])
+    out = []
+    for r in runs:
+        stats: dict[str, int] = {}
+        grammar = r.encode(encoder, base, step, max_speed=speed, stats=stats)
+        faults = {k: int(stats[k]) for k in ENCODING_FAULTS if stats.get(k)}
+        out.append(LabelledRun(r, grammar, step, faults))
+    return dedupe_runs(out)
+
+
+ENCODING_FAULTS = ("jumps", "backwards", "nonfinite", "out_of_range")
+"""The encoder's counters that are faults: samples bridged (``jumps``) or refused (the others)."""
+
+
+def encoding_summary(faults: Sequence[dict[str, int]], step: float, max_speed: float | None) -> dict[str, Any]:
+    """What the encoding did to some runs, for a report: the step (m), the jump speed (m/s), and per
+    fault (one dict of counts per run: ``jumps`` bridged, any other kind refused) the samples and
+    the runs it hit (a bridged jump is a change of reference, not motion)."""
+    out: dict[str, dict[str, int]] = {"jumps": {"samples": 0, "runs": 0}}
+    for run in faults:
+        for k, v in run.items():
+            if v:
+                f = out.setdefault(k, {"samples": 0, "runs": 0})
+                f["samples"] += int(v)
+                f["runs"] += 1
+    speed = DEFAULT_MAX_SPEED if max_speed is None else max_speed
+    return {"runs": len(faults), "step_m": step, "max_speed_m_s": speed, "faults": out}
+
+
+def format_encoding_summary(summary: dict[str, Any]) -> str:
+    """One line: ``encoding: 12 runs, step 2 mm, jumps above 2 m/s: 1 jump bridged (1 run); ...``."""
+    step_text = f"step {summary['step_m'] * 1000:g} mm"
+    said = []
+    for k, f in summary["faults"].items():
+        if f["samples"]:
+            what = "sample(s) bridged as jumps" if k == "jumps" else f"sample(s) refused ({k.replace('_', ' ')})"
+            said.append(f"{f['samples']} {what} in {f['runs']} run(s)")
+    head = f"encoding: {summary['runs']} runs, {step_text}, jumps above {summary['max_speed_m_s']:g} m/s"
+    return f"{head}: {'; '.join(said) if said else 'no sample bridged or refused'}"
 
 
 def load_labelled(

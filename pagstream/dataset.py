@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,11 +20,13 @@ TASKS = ("behavior", "outcome", "kind")
 
 @dataclass
 class LabelledRun:
-    """A run with its grammar (symbol times in ns)."""
+    """A run with its grammar (symbol times in ns) and the encoder's counters for it (``encode``'s
+    ``stats``: jumps bridged, samples refused)."""
 
     run: Run
     grammar: Grammar
     step: float
+    faults: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass

@@ -852,6 +852,7 @@ def encode(
     max_speed: float | None = DEFAULT_MAX_SPEED,
     time_unit: float = DEFAULT_TIME_UNIT,
     max_coordinate: float = DEFAULT_MAX_COORDINATE,
+    stats: dict[str, int] | None = None,
 ) -> Grammar:
     """Encode a whole position curve (metres, shape (n, 3)) into its action grammar.
 
@@ -868,6 +869,8 @@ def encode(
     a ``max_jump`` fitting the rate). ``max_speed`` and ``time_unit`` are then checked but unused;
     ``max_speed=None`` gives the same distance-only rule with times.
     Samples with a coordinate beyond ``max_coordinate`` metres are dropped (``out_of_range``).
+    ``stats``, when given, receives the run's counters (samples, accepted, and each kind of sample
+    refused or bridged: ``nonfinite``, ``backwards``, ``jumps``, ``out_of_range``).
     """
     xyz = np.asarray(xyz, dtype=float)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
@@ -884,7 +887,10 @@ def encode(
         max_coordinate=max_coordinate,
     )
     times = np.arange(xyz.shape[0], dtype=np.int64) if t is None else np.asarray(t)
-    return Grammar.concat([enc.push(times, xyz), enc.flush()])
+    grammar = Grammar.concat([enc.push(times, xyz), enc.flush()])
+    if stats is not None:
+        stats.update(enc.run_stats)
+    return grammar
 
 
 def load_kernels() -> None:

@@ -4,11 +4,15 @@ topics, zenoh sessions and Rerun outputs. Only argparse here: the adapters read 
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 from typing import NamedTuple
 
 from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
+from .errors import UsageError
+
+log = logging.getLogger(__name__)
 
 __all__ = ["recordings", "encoder", "models", "ros", "zenoh", "rerun", "deprecated", "encoding", "Encoding"]
 
@@ -21,6 +25,15 @@ def recordings(p: argparse.ArgumentParser, *, required: bool = True) -> None:
         metavar="REC",
         help=".mcap recordings, ROS bags or folders of them" + ("" if required else " (default: the bundled ones)"),
     )
+
+
+class _Given(argparse.Action):
+    """Store the value and note that it was given (``<dest>_given``): a model's encoder and base are
+    its own, so only an explicit, different one is an error."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        setattr(namespace, f"{self.dest}_given", True)
 
 
 def _positive(text: str) -> float:
@@ -38,8 +51,12 @@ def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool =
     jump threshold are used unless ``--step``/``--max-speed`` are given; training chooses them
     from the recordings."""
     if policy:
-        p.add_argument("--encoder", choices=["aff", "ff"], default="aff", help="frame policy (default: aff)")
-    p.add_argument("--base", type=int, choices=[7, 19, 91], default=19, help="DCC alphabet size (default: 19)")
+        p.add_argument(
+            "--encoder", choices=["aff", "ff"], default="aff", action=_Given, help="frame policy (default: aff)"
+        )
+    p.add_argument(
+        "--base", type=int, choices=[7, 19, 91], default=19, action=_Given, help="DCC alphabet size (default: 19)"
+    )
     where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_STEP:g} = 1 mm"
     p.add_argument("--step", type=_positive, metavar="M", help=f"unit step of arc length in metres (default: {where})")
     where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_MAX_SPEED:g} m/s"
@@ -174,10 +191,22 @@ def encoding(args: argparse.Namespace | None, loaded: dict | None) -> Encoding:
     if loaded:
         m = next(iter(loaded.values()))
         task = m.robot_task
-        return Encoding(
-            m.encoder.lower(),
-            m.base,
-            step or m.step,
-            speed or (task.max_speed if task is not None else DEFAULT_MAX_SPEED),
-        )
+        for name, own in (("encoder", m.encoder.lower()), ("base", m.base)):
+            if getattr(args, f"{name}_given", False) and getattr(args, name) != own:
+                raise UsageError(
+                    f"--{name} {getattr(args, name)}: the models read {m.encoder.upper()} DCC{m.base} grammars, "
+                    f"the only ones they were trained on; drop --{name} (or train models with it)"
+                )
+        own_speed = task.max_speed if task is not None else DEFAULT_MAX_SPEED
+        for flag, given, own, unit in (("--step", step, m.step, "m"), ("--max-speed", speed, own_speed, "m/s")):
+            if given and given != own:
+                log.warning(
+                    "%s %g %s instead of the models' own %g %s (they were trained with it)",
+                    flag,
+                    given,
+                    unit,
+                    own,
+                    unit,
+                )
+        return Encoding(m.encoder.lower(), m.base, step or m.step, speed or own_speed)
     return Encoding(getattr(args, "encoder", "aff"), args.base, step or DEFAULT_STEP, speed or DEFAULT_MAX_SPEED)

@@ -56,10 +56,11 @@ class Run:
         step: float = DEFAULT_STEP,
         max_jump: float | None = None,
         max_speed: float | None = DEFAULT_MAX_SPEED,
+        stats: dict[str, int] | None = None,
     ) -> Grammar:
         """The grammar of the whole run, with symbol times in ns (``max_speed``: the jump threshold
-        in m/s, applied with the time between samples)."""
-        return encode(self.xyz, encoder, base, step, t=self.t, max_jump=max_jump, max_speed=max_speed)
+        in m/s, applied with the time between samples; ``stats``: see ``encode``)."""
+        return encode(self.xyz, encoder, base, step, t=self.t, max_jump=max_jump, max_speed=max_speed, stats=stats)
 
 
 def quaternion_from_rpy(roll, pitch, yaw) -> np.ndarray:

@@ -166,3 +166,13 @@ def test_the_paper_protocol_on_a_tiny_foreign_set_gives_its_table_without_librar
     assert "Warning" not in r.stderr and "Traceback" not in r.stderr, r.stderr
     rows = [ln.split() for ln in r.stdout.splitlines() if ln.startswith("behavior")]
     assert rows and all(ln[-1].endswith("%") for ln in rows)  # no paper figure beside another task's rows
+
+
+def test_a_base_other_than_the_models_is_refused_and_another_step_is_said(two):
+    rec = str(sorted((two / "test").glob("*.mcap"))[0])
+    r = run("evaluate", rec, "--model", str(two / "m"), "--base", "7")
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "--base 7: the models read AFF DCC19 grammars" in err[0], r.stderr
+    r = run("evaluate", rec, "--model", str(two / "m"), "--step", "0.5")
+    assert r.returncode == 0 and "--step 0.5 m instead of the models' own" in r.stderr, r.stderr
+    assert "encoding: 1 runs, step 500 mm" in r.stdout

@@ -290,3 +290,25 @@ def test_streaming_equals_batch_with_random_times_and_speeds(encoder, data, base
     assert_same(Grammar.concat(singles + [one.flush()]), whole)
     assert max(g.symbol.size for g in singles) <= room
     assert stats["jumps"] == reference_jumps(t, xyz, enc.max_jump, max_speed, unit)
+
+
+def test_review_and_evaluate_report_the_jumps_they_bridged(tmp_path):
+    """A 0.3 m jump added to a bundled run (which has the HIRO logger's own): both bridged, and
+    said by ``review`` and ``evaluate``."""
+    import dataclasses
+    import json
+
+    from pagstream.recorders.mcap_io import write_run
+
+    from .proc import run
+
+    src = read_run(sorted(RECORDINGS.glob("*.mcap"))[0])
+    xyz = src.xyz.copy()
+    xyz[xyz.shape[0] // 2 :] += [0.3, 0.0, 0.0]
+    write_run(dataclasses.replace(src, xyz=xyz), tmp_path / "jump.mcap")
+    r = run("review", str(tmp_path / "jump.mcap"), "-o", str(tmp_path / "j.rrd"))
+    assert r.returncode == 0, r.stderr
+    assert "jumps above 2 m/s: 2 sample(s) bridged as jumps in 1 run(s)" in r.stdout
+    r = run("evaluate", str(tmp_path / "jump.mcap"), "--model", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["encoding"]["faults"]["jumps"] == {"samples": 2, "runs": 1}
