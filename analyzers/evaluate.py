@@ -391,6 +391,10 @@ def _online_row(
         "delays_s": [],
     }
     if row["frame_accuracy"] is not None:
+        row["start_behavior"] = rc.tracker.first_behavior
+        row["frames"] = int(res.t_ns.size)
+        row["frames_before_first_symbol"] = int(np.searchsorted(res.t_ns, times[0], side="left"))
+    if row["frame_accuracy"] is not None:
         for t0, b in run.transitions[1:]:
             hit = next((i for i in range(len(seq)) if times[i] >= t0 and seq[i] == b), None)
             if hit is not None:
@@ -432,13 +436,23 @@ def summarize(per_run: list[dict[str, Any]]) -> dict[str, Any]:
         "kind_first_accuracy": mean(k["first"] == k["truth"] for k in kinds if k["first"]),
         "kind_first_s_mean": mean(k["first_s"] for k in kinds if k["first_s"] is not None),
         "frame_accuracy_all": mean(r["frame_accuracy"] for r in frame),
+        "frames_before_first_symbol_share": (
+            sum(r["frames_before_first_symbol"] for r in frame) / max(1, sum(r["frames"] for r in frame))
+            if frame
+            else None
+        ),
+        "start_behaviors": sorted({r["start_behavior"] for r in frame}),
         "frame_accuracy_by_source": {
             src: mean(r["frame_accuracy"] for r in frame if r["source"] == src)
             for src in sorted({r["source"] for r in frame})
         },
         "transition_delay_s_median": float(np.median(delays)) if delays else None,
         "transitions_detected": len(delays),
-        "final_outcome_accuracy": mean(r["final"] == r["outcome"] for r in per_run if r["outcome"]),
+        "final_outcome_accuracy": (
+            mean(r["final"] == r["outcome"] for r in per_run if r["outcome"])
+            if any(r["final"] for r in per_run)
+            else None
+        ),
         "failure_lead_s_mean": mean(r["lead_s"] for r in failed),
         "failure_lead_s_by_source": {
             src: mean(r["lead_s"] for r in failed if r["source"] == src)
@@ -511,6 +525,12 @@ def format_online(on: dict) -> str:
         f"  frame-wise behavior accuracy: all {pct(on['frame_accuracy_all'])}" + (f" ({by_src})" if by_src else ""),
         f"  transitions detected: {on['transitions_detected']}, median delay {sec(on['transition_delay_s_median'])}",
     ]
+    if on.get("frames_before_first_symbol_share") is not None:
+        lines.insert(
+            2,
+            f"  the {pct(on['frames_before_first_symbol_share'])} of frames before a run's first symbol (nothing "
+            f"published yet) are scored as the tracker's start behavior ({', '.join(on['start_behaviors'])})",
+        )
     if on.get("kind_runs"):
         lines.append(
             f"  failure kind online, {on['kind_runs']} failed runs with a kind: published before the end of "

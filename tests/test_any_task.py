@@ -62,7 +62,10 @@ def test_a_one_behavior_task_trains_and_annotates(tmp_path):
     assert r.returncode == 0, r.stderr
     r = run("evaluate", str(tmp_path / "runs"), "--model", str(tmp_path / "m"), "--online", "--json")
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["online"]["frame_accuracy_all"] == 1.0
+    on = json.loads(r.stdout)["online"]
+    assert on["frame_accuracy_all"] == 1.0
+    assert on["final_outcome_accuracy"] is None, "no outcome model: no outcome figure"
+    assert 0 < on["frames_before_first_symbol_share"] < 0.2 and on["start_behaviors"] == ["wipe"]
 
 
 def test_the_bundled_hiro_models_warn_on_a_foreign_task_and_strict_refuses(tmp_path):
