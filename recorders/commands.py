@@ -13,6 +13,8 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from pagstream import options
@@ -38,11 +40,27 @@ def output_folder(path: str) -> Path:
     return check_folder(path)
 
 
+@contextmanager
+def created_folder(path: str) -> Iterator[Path]:
+    """``output_folder(path)``, removed again at the end if this call created it and it is still
+    empty (an import that wrote nothing leaves no debris)."""
+    made = [p for p in (Path(path), *Path(path).parents) if not p.exists()]  # innermost first
+    out = output_folder(path)
+    try:
+        yield out
+    finally:
+        for d in made:
+            if not d.is_dir() or any(d.iterdir()):
+                break
+            d.rmdir()
+
+
 # -- import -----------------------------------------------------------------------------------
 def import_hiro(a: argparse.Namespace) -> int:
     from .hiro import import_trials
 
-    report = import_trials(a.dirs, output_folder(a.output), outcome=a.outcome, progress=not a.quiet)
+    with created_folder(a.output) as out:
+        report = import_trials(a.dirs, out, outcome=a.outcome, progress=not a.quiet)
     for w in report.warnings:
         log.warning("%s", w)
     for e in report.errors + ([report.stopped] if report.stopped else []):
@@ -66,20 +84,28 @@ def import_ros(a: argparse.Namespace) -> int:
     opts = RosOptions.from_args(a)
     if opts.kind and opts.outcome == "success":
         raise UsageError(f"--kind {opts.kind} names how a run failed; it goes with --outcome failure (or no --outcome)")
-    out = output_folder(a.output)
+    stems: dict[str, str] = {}
+    for bag in a.bags:  # the output is named after the bag (ros_run's run_id): clashes are known now
+        stem = Path(bag).stem or Path(bag).resolve().name
+        if stem in stems:
+            raise UsageError(
+                f"{bag}: would be imported to {stem}.mcap like {stems[stem]}; import them into different -o folders"
+            )
+        stems[stem] = bag
     inputs = {Path(b).resolve(): b for b in a.bags}
     written: dict[Path, str] = {}
     errors = 0
-    for bag in a.bags:
-        try:
-            run = ros_run(bag, opts)
-            dest = out / f"{run.run_id}.mcap"
-            _write_imported(run, dest, bag, inputs, written, force=a.force)
-        except PagstreamError as err:
-            print(f"pagstream: error: {err}", file=sys.stderr)
-            errors += 1
-            continue
-        print(f"{bag} -> {dest}: {run.t.size} poses, {len(run.transitions)} transitions, robot {run.robot}")
+    with created_folder(a.output) as out:
+        for bag in a.bags:
+            try:
+                run = ros_run(bag, opts)
+                dest = out / f"{run.run_id}.mcap"
+                _write_imported(run, dest, bag, inputs, written, force=a.force)
+            except PagstreamError as err:
+                print(f"pagstream: error: {err}", file=sys.stderr)
+                errors += 1
+                continue
+            print(f"{bag} -> {dest}: {run.t.size} poses, {len(run.transitions)} transitions, robot {run.robot}")
     return 2 if errors else 0
 
 

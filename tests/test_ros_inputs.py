@@ -352,11 +352,13 @@ def test_two_bags_with_one_name_or_an_existing_output_are_refused_unless_force(t
     out = tmp_path / "out"
     a, b = str(tmp_path / "a" / "run.mcap"), str(tmp_path / "b" / "run.mcap")
     args = ["import", "ros2", "--pose-topic", "/ee_pose", "-o", str(out)]
-    one_line_error(capsys, [*args, a, b], f"{out / 'run.mcap'}: {a} was just imported to this file and {b} has")
+    one_line_error(capsys, [*args, a, b], f"{b}: would be imported to run.mcap like {a}; import them into different")
+    assert not out.exists(), "refused before any work: nothing written, no empty folder left"
+    assert main([*args, a]) == 0
     assert read_run(out / "run.mcap").metadata["ros_pose_topic"] == "/ee_pose"
     one_line_error(capsys, [*args, a], f"{out / 'run.mcap'}: exists already; give --force to overwrite it")
     assert main([*args, a, "--force"]) == 0
-    one_line_error(capsys, [*args, a, b, "--force"], "has the same name")  # still: one of them would be lost
+    one_line_error(capsys, [*args, a, b, "--force"], "would be imported to run.mcap")  # still: one would be lost
     # the output never replaces a bag, even with --force
     before = (tmp_path / "a" / "run.mcap").read_bytes()
     one_line_error(capsys, [*args[:-1], str(tmp_path / "a"), a, "--force"], "is the bag")
@@ -451,3 +453,11 @@ def test_an_empty_transition_topic_is_an_error(tmp_path, capsys):
         ["import", "ros2", str(tmp_path / "tr"), "--transition-topic", "behavior", "-o", str(tmp_path / "o")],
         f"{tmp_path / 'tr'}: /behavior has no messages (drop --transition-topic",
     )
+
+
+def test_an_import_that_writes_nothing_leaves_no_empty_folder(tmp_path, capsys):
+    bag = tmp_path / "run.mcap"
+    write_bag(bag)
+    out = tmp_path / "new" / "out"
+    one_line_error(capsys, ["import", "ros2", str(bag), "--pose-topic", "/nowhere", "-o", str(out)], "/nowhere")
+    assert not (tmp_path / "new").exists()
