@@ -177,8 +177,10 @@ def review(a: argparse.Namespace) -> int:
 
     faults = [{k: v for k, v in e.stats.items() if k not in ("samples", "accepted")} for e in rep.runs]
     print(format_encoding_summary(encoding_summary(faults, enc.step, enc.max_speed)))
-    if rep.warnings:
-        print(f"rerun warnings: {rep.warnings}", file=sys.stderr)
+    counted = {k: v for k, v in rep.warnings.items() if not (rep.viewer_error and k == "flush")}  # flush: below
+    if counted:
+        said = ", ".join(f"{k} {v}" for k, v in sorted(counted.items()))
+        print(f"pagstream: warning: Rerun calls that failed (the file may lack them): {said}", file=sys.stderr)
     if rep.viewer_error:
         names = " and ".join(
             "the spawned Rerun viewer" if t.kind == "spawn" else f"the Rerun viewer at {t.arg or DEFAULT_VIEWER}"

@@ -533,14 +533,33 @@ def open_stream(
             sinks.append(rr.FileSink(t.arg))
         elif t.kind == "connect":
             sinks.append(rr.GrpcSink(t.arg) if t.arg else rr.GrpcSink())
+    if any(t.kind == "spawn" for t in targets):
+        sinks.append(rr.GrpcSink(spawn_viewer()))
     if sinks:
         rec_.set_sinks(*sinks, default_blueprint=blueprint)
-    if any(t.kind == "spawn" for t in targets):
-        try:  # the viewer shipped in the rerun-sdk wheel, found without the venv on PATH
-            rr.spawn(executable_path=rerun_binary(), default_blueprint=blueprint, recording=rec_)
-        except RuntimeError as err:
-            raise OutputError(f"cannot spawn the Rerun viewer ({str(err).strip().splitlines()[0]})") from None
     return rec_
+
+
+SPAWN_PORT = 9876
+"""The spawned viewer's gRPC port (Rerun's default: a viewer already there is reused)."""
+
+
+def spawn_viewer(port: int = SPAWN_PORT) -> str:
+    """Start the native viewer shipped in the rerun-sdk wheel (found without the venv on PATH),
+    listening on 127.0.0.1 only (``rr.spawn`` binds every interface), unless one already listens
+    on ``port``; returns its gRPC URL."""
+    import rerun_bindings  # rr.spawn's own launcher, which also takes the viewer's arguments
+
+    try:
+        rerun_bindings.spawn(
+            port=port,
+            executable_path=rerun_binary(),
+            extra_args=["--bind", "127.0.0.1"],
+            extra_env=[("RERUN_APP_ONLY", "true")],
+        )
+    except RuntimeError as err:
+        raise OutputError(f"cannot spawn the Rerun viewer ({str(err).strip().splitlines()[0]})") from None
+    return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
 def rerun_binary() -> str:
