@@ -53,6 +53,7 @@ TRUSTED = [
     "pagstream.features.EditDistanceClassifier",
     "pagstream.classifiers.BehaviorTracker",
     "pagstream.classifiers.OutcomeScorer",
+    "pagstream.classifiers.SegmentForest",
     "sklearn.dummy.DummyClassifier",
     "pagstream.kind.KindClassifier",
     "pagstream.kind.TreeEnsemble",
@@ -87,7 +88,8 @@ MAX_ZIP_DIRECTORY = 2 * 2**20
 _ZIP_METHODS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated"}
 _ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, RuntimeError, NotImplementedError, OSError, ValueError)
 _FEATURES = {
-    "behavior": "segment grammar, edit-distance 1-NN, extras: duration_s, path_m, start_m (weight by CV)",
+    "behavior": "segment grammar, symbol frequencies in 1, 2 or 4 parts (by CV) and extras: duration_s, path_m, "
+    "start_m; a random forest",
     "outcome": "whole-run grammar, symbol frequencies in 8 equal parts of the path, linear SVM",
     "kind": "failed run's task-frame pose change (at first contact, at the end, between; per-axis extremes; "
     "last 3 mm direction), path and duration per part, grammar profile in 4 parts; a random forest per signed axis",

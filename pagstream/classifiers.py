@@ -19,19 +19,25 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.ensemble import RandomForestClassifier
 from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
+from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
 from .dataset import EXTRAS
 from .errors import EncodingError, InputError, ModelError
 from .features import EditDistanceClassifier, PhaseCounts, PhaseHistogram, pad_grammars
+from .kind import TreeEnsemble
 from .records import Annotation
 
 __all__ = [
     "make_behavior_model",
+    "make_segment_model",
+    "SegmentForest",
     "make_outcome_model",
     "window_features",
     "WindowFeatures",
@@ -45,6 +51,37 @@ __all__ = [
 def make_behavior_model(extra_weight: float = 0.3) -> EditDistanceClassifier:
     """Behavior of a segment grammar whose rows start with the ``EXTRAS`` columns."""
     return EditDistanceClassifier(n_neighbors=1, normalize=True, n_extra=len(EXTRAS), extra_weight=extra_weight)
+
+
+def make_segment_model(base: int = 19, n_phases: int = 1) -> Pipeline:
+    """Behavior of a segment grammar whose rows start with the ``EXTRAS`` columns: its symbol
+    frequencies in ``n_phases`` equal parts of the path beside the extras (seconds, metres), and a
+    random forest. Unlike the edit distance it weighs each extra and symbol by how well it tells
+    the task's behaviors apart, which the user's task decides (a pause, a length, a turn)."""
+    return make_pipeline(PhaseHistogram(n_phases=n_phases, n_symbols=base, n_extra=len(EXTRAS)), SegmentForest())
+
+
+class SegmentForest(ClassifierMixin, BaseEstimator):
+    """A random forest (``n_estimators`` trees, fixed seed: the same rows give the same model) kept
+    as a ``TreeEnsemble`` once fitted: flat arrays a model file loads in milliseconds and the
+    compiled, bounds-checked kernel scores; the same predictions as scikit-learn's forest."""
+
+    def __init__(self, n_estimators: int = 200, random_state: int = 0):
+        self.n_estimators = n_estimators
+        self.random_state = random_state
+
+    def fit(self, X, y):
+        X, y = validate_data(self, X, y)
+        forest = RandomForestClassifier(self.n_estimators, random_state=self.random_state, n_jobs=1).fit(X, y)
+        self.classes_, self.forest_ = forest.classes_, TreeEnsemble.from_forest(forest)
+        return self
+
+    def predict_proba(self, X) -> np.ndarray:
+        check_is_fitted(self)
+        return self.forest_.predict_proba(validate_data(self, X, reset=False))
+
+    def predict(self, X) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
 
 def make_outcome_model(base: int = 19, n_phases: int = 8, C: float = 0.1) -> Pipeline:

@@ -17,7 +17,7 @@ from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
-from .classifiers import BehaviorTracker, OutcomeScorer, make_behavior_model, make_outcome_model
+from .classifiers import BehaviorTracker, OutcomeScorer, make_outcome_model, make_segment_model
 from .dataset import TASKS, LabelledRun, feature_matrix, task_samples
 from .errors import InputError
 from .features import PhaseHistogram, pad_grammars
@@ -37,9 +37,11 @@ __all__ = [
 ]
 
 GRIDS: dict[str, dict[str, list]] = {
-    "behavior": {"extra_weight": [0.0, 0.1, 0.3, 1.0, 3.0]},
+    "behavior": {"extra_weight": [0.0, 0.1, 0.3, 1.0, 3.0]},  # the edit-distance 1-NN (evaluate's protocol)
+    "segment": {"phasehistogram__n_phases": [1, 2, 4]},  # the behavior model train makes
     "outcome": {"svc__C": [0.01, 0.1, 1.0]},
 }
+_GRID_OF = {"behavior": "segment", "outcome": "outcome"}
 _needs = {
     "behavior": "needs /pag/<robot>/transition messages",
     "outcome": "needs each run's outcome: a /pag/<robot>/outcome message or pag.run metadata",
@@ -142,13 +144,13 @@ def _fit_prefix_scorer(runs: Sequence[LabelledRun], base: int) -> OutcomeScorer:
 
 
 def _search(est, task: str, X, y: np.ndarray, steps) -> tuple[Any, dict[str, Any]]:
-    """Grid search of ``GRIDS[task]`` by the inner CV (balanced accuracy). The scorer also steps
+    """Grid search of ``GRIDS[_GRID_OF[task]]`` by the inner CV (balanced accuracy). The scorer also steps
     the progress bar ``steps`` once per candidate and fold (scores unchanged: sklearn's own scorer)."""
     from sklearn.metrics import get_scorer
     from sklearn.model_selection import ParameterGrid
 
-    cv = inner_cv(y)
-    folds, candidates = cv.get_n_splits(X, y), len(ParameterGrid(GRIDS[task]))
+    cv, grid = inner_cv(y), GRIDS[_GRID_OF[task]]
+    folds, candidates = cv.get_n_splits(X, y), len(ParameterGrid(grid))
     steps.total = candidates * folds + 1
     steps.set_postfix_str(f"{candidates} candidates x {folds} folds")
     score = get_scorer("balanced_accuracy")
@@ -157,7 +159,7 @@ def _search(est, task: str, X, y: np.ndarray, steps) -> tuple[Any, dict[str, Any
         steps.update()
         return score(estimator, X_, y_)
 
-    search = GridSearchCV(est, GRIDS[task], cv=cv, scoring=counted).fit(X, y)
+    search = GridSearchCV(est, grid, cv=cv, scoring=counted).fit(X, y)
     return search.best_estimator_, dict(search.best_params_)
 
 
@@ -201,8 +203,7 @@ def fit_task(
     classes = set(y.tolist())
     if len(classes) < 2 and task != "behavior":
         raise InputError(f"task {task}: the training runs have only one class ({', '.join(sorted(classes))})")
-    est = {"behavior": make_behavior_model, "outcome": make_outcome_model}[task]
-    est = est() if task == "behavior" else est(base)
+    est = {"behavior": make_segment_model, "outcome": make_outcome_model}[task](base)
     if len(classes) < 2:  # a one-behavior task: every segment is that behavior
         est = DummyClassifier(strategy="most_frequent")
     params: dict[str, Any] = {}

@@ -8,7 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pagstream.analyzers.evaluate import label_runs, online_metrics
+from pagstream.analyzers.evaluate import evaluate_model, label_runs, online_metrics
+from pagstream.analyzers.model_files import load_model, save_model
 from pagstream.classifiers import BehaviorTracker, RollingClassifier, window_features
 from pagstream.run import behavior_at
 from pagstream.task import Task
@@ -39,6 +40,17 @@ def test_the_tracker_follows_a_cyclic_task_on_held_out_runs(cyclic):
     # the cycle in the middle of the long reach and carry arcs
     assert on["frame_accuracy_all"] >= 0.87
     assert model.tracker.boundary_ is not None and model.tracker.emission_power_ in BehaviorTracker.POWERS
+
+
+def test_the_segment_model_labels_held_out_segments_and_survives_its_model_file(cyclic, tmp_path):
+    model, test = cyclic
+    res = evaluate_model(model, test)
+    # measured 100% (README); the edit-distance 1-NN before it: 90.0% (reach taken for carry, place for lift)
+    assert res["n"] == 60 and res["accuracy"] >= 0.95
+    assert res["accuracy"] > res["baselines"]["duration_only"] + 0.5
+    save_model(model, tmp_path / "b.pagmodel")
+    again = load_model(tmp_path / "b.pagmodel")
+    assert evaluate_model(again, test)["confusion"] == res["confusion"]
 
 
 def _reference(tracker: BehaviorTracker, X: np.ndarray) -> np.ndarray:
