@@ -114,6 +114,7 @@ class _LinearCache:
         state = dict(self.__dict__)
         state.pop("_linear_cache", None)
         state.pop("_folded_cache", None)
+        state.pop("_successors_cache", None)
         return state
 
 
@@ -358,6 +359,9 @@ class BehaviorTracker(_LinearCache):
     transition counts, with a small floor ``smoothing`` for what was never seen), so any number of
     behaviors, any order, repeats and cycles work. A behavior that lasted no symbol in a run (the
     HIRO logger's one-sample rotations) shows up as its neighbours following each other directly.
+    The behavior published after each symbol (``publish``) is the likeliest of the one published
+    before and the behaviors seen to follow it (``seen_``), unless those hold less than ``HOLD`` of
+    the posterior; the scores are the filter's posterior itself.
 
     Parameters
     ----------
@@ -389,6 +393,7 @@ class BehaviorTracker(_LinearCache):
 
     FEATURE_SETS = ("local", "full")  # what ``auto`` chooses from, the first on ties
     POWERS = (0.5, 1.0)  # the emission powers ``auto`` chooses from
+    HOLD = 0.01  # the published behavior leaves the learned transitions only when they hold less than this
     WINDOWS = (12, 8)  # the windows (symbols) ``auto`` chooses from, the first on ties
     LAYOUT = 2  # version of the WindowFeatures columns; a model with another layout must be retrained
 
@@ -533,6 +538,8 @@ class BehaviorTracker(_LinearCache):
         floor = self.smoothing * np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
         A = counts + floor
         self.transitions_ = A / A.sum(axis=1, keepdims=True)
+        self.seen_ = (counts > 0) | np.eye(k, dtype=bool)
+        self.__dict__.pop("_successors_cache", None)
         start = first + self.smoothing * max(first.sum(), 1.0)
         self.start_ = start / start.sum()
 
@@ -545,6 +552,28 @@ class BehaviorTracker(_LinearCache):
         X = np.concatenate([X[:, columns] for X, _ in runs])
         clf = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=5000)).fit(X, y)
         return clf, float(y.mean())
+
+    def publish(self, previous: int | None, alpha: Sequence[float]) -> int:
+        """The state to publish after the posterior ``alpha`` when ``previous`` was published (None at
+        a run's start): the likeliest of ``previous`` and the behaviors seen to follow it in training,
+        so a long arc that looks like another behavior for a while does not show a jump the task never
+        makes (the filter's mass passing through a behavior of one symbol); the likeliest of all when
+        those hold less than ``HOLD`` of the posterior, or for models saved before ``seen_``."""
+        best = alpha.index(max(alpha))
+        nexts = self.__dict__.get("_successors_cache")
+        if nexts is None:
+            seen = getattr(self, "seen_", None)
+            rows = [] if seen is None else [np.flatnonzero(r).tolist() for r in seen]
+            nexts = [(set(r), r) for r in rows]
+            self.__dict__["_successors_cache"] = nexts
+        if previous is None or not nexts or best in nexts[previous][0]:
+            return best  # (the likeliest of all is allowed: the likeliest allowed, ties to the first too)
+        pick, top, total = previous, -1.0, 0.0
+        for i in nexts[previous][1]:
+            total += alpha[i]
+            if alpha[i] > top:
+                pick, top = i, alpha[i]
+        return best if total < self.HOLD else pick
 
     @property
     def first_behavior(self) -> str:
@@ -675,6 +704,7 @@ class RollingClassifier:
     model's prediction, and resets the state for the next run. ``annotate`` is the batch function:
     one push of every symbol, then flush. Either part may be absent: without a tracker the
     annotations carry no behavior (``""``, no scores), without an outcome model no outcome (``""``).
+    An annotation's behavior is ``BehaviorTracker.publish``'s, its scores the tracker's posterior.
 
     Parameters
     ----------
@@ -735,6 +765,7 @@ class RollingClassifier:
         self._t_last: int | None = None
         self._alpha = np.zeros(len(self.tracker.states_)) if self.tracker is not None else None
         self._posterior: list[float] | None = None  # the tracker's latest, None before the first symbol
+        self._shown: int | None = None  # the state published after it (``BehaviorTracker.publish``)
         self._score = 0.0
         self._n = 0
         self._phases = self.scorer.phase_counts() if self.scorer is not None else None
@@ -762,6 +793,7 @@ class RollingClassifier:
         for k, sym in enumerate(syms):
             if alphas is not None:
                 self._posterior = alphas[k]
+                self._shown = self.tracker.publish(self._shown, self._posterior)
             self._add_symbol(sym)
             out.append(self._annotation(times[k], self._score))
         self._t_last = times[-1]
@@ -778,6 +810,7 @@ class RollingClassifier:
             self._one_s[0], self._one_t[0] = symbol, t_ns
             post = self.tracker.track(self._window, self._one_s, self._one_t, self._alpha, self._one_out)
             self._posterior = post[0].tolist()
+            self._shown = self.tracker.publish(self._shown, self._posterior)
         self._add_symbol(symbol)
         self._t_last = t_ns
         self._last = self._annotation(t_ns, self._score)
@@ -807,7 +840,7 @@ class RollingClassifier:
         if self.tracker is not None:
             states = self.tracker.states_
             alpha = self._posterior if self._posterior is not None else self.tracker.start_.tolist()
-            behavior = states[alpha.index(max(alpha))]
+            behavior = states[self._shown] if self._shown is not None else states[alpha.index(max(alpha))]
             scores = dict(zip(states, alpha, strict=True))
         if self.scorer is None:
             outcome, score = "", 0.0

@@ -36,8 +36,8 @@ def test_the_tracker_follows_a_cyclic_task_on_held_out_runs(cyclic):
     model, test = cyclic
     on = online_metrics({"behavior": model}, test)
     assert on["runs"] == 6 and on["threshold"] is None
-    # measured 89.2% (README); 85.1% with the plain HMM, whose window classifier jumped through
-    # the cycle in the middle of the long reach and carry arcs
+    # measured 89.8% (README; 89.2% publishing the likeliest state); 85.1% with the plain HMM, whose
+    # window classifier jumped through the cycle in the middle of the long reach and carry arcs
     assert on["frame_accuracy_all"] >= 0.87
     assert model.tracker.boundary_ is not None and model.tracker.emission_power_ in BehaviorTracker.POWERS
 
@@ -88,13 +88,36 @@ def test_the_compiled_filter_is_the_documented_one_and_old_models_filter_as_befo
     # a model saved before the boundary, the power and the window choice: the plain HMM of its window
     old = BehaviorTracker()
     old.__dict__.update({k: v for k, v in tracker.__dict__.items() if not k.startswith("_linear")})
-    for name in ("boundary_", "emission_power_", "window_"):
+    for name in ("boundary_", "emission_power_", "window_", "seen_"):
         del old.__dict__[name]
+    old.__dict__.pop("_successors_cache", None)
     old.window = tracker.window_size
     plain = old.posteriors(X)
     assert np.allclose(plain, _reference(old, X), rtol=0, atol=1e-9) and not np.allclose(plain, got)
-    rc = RollingClassifier(old)
-    assert len(rc.annotate(g.symbol, g.time)) == g.symbol.size + 1
+    anns = RollingClassifier(old).annotate(g.symbol, g.time)
+    assert len(anns) == g.symbol.size + 1
+    assert [a.behavior for a in anns[:-1]] == [old.states_[i] for i in plain.argmax(axis=1)]  # published: the likeliest
+
+
+def test_the_published_behavior_follows_only_learned_transitions_unless_the_filter_left_them(cyclic):
+    model, test = cyclic
+    tracker = model.tracker
+    index = {b: i for i, b in enumerate(tracker.states_)}
+    moves = unseen = 0
+    for lr in test:
+        anns = RollingClassifier.from_models({"behavior": model}).annotate(lr.grammar.symbol, lr.grammar.time)[:-1]
+        for a, b in zip(anns, anns[1:], strict=False):
+            i, j = index[a.behavior], index[b.behavior]
+            if i != j:
+                moves += 1
+                allowed = np.flatnonzero(tracker.seen_[i])
+                if not tracker.seen_[i, j]:
+                    unseen += 1
+                    assert sum(b.behavior_scores[tracker.states_[s]] for s in allowed) < tracker.HOLD
+            assert b.behavior_scores[b.behavior] >= max(
+                b.behavior_scores[tracker.states_[s]] for s in np.flatnonzero(tracker.seen_[i])
+            )
+    assert moves >= 6 * 10 and unseen <= moves // 10  # 2-3 cycles of 5 behaviors per run
 
 
 @CHECK
