@@ -24,6 +24,7 @@ Units: metres, radians, seconds, newtons, newton metres; times are int ns.
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -143,39 +144,6 @@ def quat_to_rpy(q: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=1)
 
 
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of quaternions (x, y, z, w), broadcast over leading axes."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
-
-
-def _conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def _rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vectors (rad) of quaternions (x, y, z, w), the shorter way round, shape (n, 3)."""
-    q = np.where(q[:, 3:4] < 0, -q, q)
-    s = np.sqrt((q[:, :3] ** 2).sum(axis=1))
-    angle = 2 * np.arctan2(s, q[:, 3])
-    scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
-    return q[:, :3] * scale[:, None]
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angles (rad) wrapped to [-pi, pi): the step between two samples of an unwrapped angle."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def feature_names(wrench: bool = True) -> list[str]:
     """Column names of ``KindFeatures.features`` (without the grammar profile, which follows them)."""
     names = [
@@ -195,14 +163,256 @@ def timing_columns(wrench: bool = True) -> list[int]:
     return [i for i, n in enumerate(feature_names(wrench)) if n.startswith("duration")]
 
 
+# The state of KindFeatures is one float64 array, so a kernel call passes few arrays: pose
+# channels and their running values, orientations, path, contact values, wrench sums; then
+# int64 slots (read through an int64 view of the same memory).
+_RAW, _REL, _MIN, _MAX, _AMIN, _AMAX = 0, 6, 15, 24, 33, 42  # 6 raw channels, then 9-channel rows
+_Q, _QC, _PATH, _CREL, _CPATH = 51, 55, 59, 60, 69  # last unit orientation, correction, path (m), at contact
+_W0, _WSUM, _WMIN, _WMAX, _WLAST = 70, 76, 82, 88, 94  # wrench: first sample, then relative to it
+_F_SIZE = 100
+_N, _T0, _TLAST, _TC, _CONTACT, _HEAD, _COUNT, _WN = range(8)  # int64 slots, after the floats
+_ST_SIZE = _F_SIZE + 8
+_GEOMETRY = 7 * len(CHANNELS) + 9  # the pose, path and duration columns
+_TAIL_ROWS = 64  # first capacity of the tail (rows of path and position), doubled when full
+
+
+def _initial_state() -> np.ndarray:
+    st = np.zeros(_ST_SIZE)
+    st[_Q + 3] = st[_QC + 3] = 1.0
+    for a, v in ((_AMIN, np.inf), (_AMAX, -np.inf)):
+        st[a : a + 9] = v
+    for a, v in ((_WMIN, np.inf), (_WMAX, -np.inf)):
+        st[a : a + 6] = v
+    return st
+
+
+@numba.njit(cache=True, inline="always")
+def _qmul(ax, ay, az, aw, bx, by, bz, bw):
+    """The Hamilton product of quaternions (x, y, z, w)."""
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _unit(st, qx, qy, qz, qw, first):
+    """``unit_quaternions`` of one orientation: scaled to unit length, or, with no direction (all
+    zero or not finite), the run's previous one (identity at the start)."""
+    scale = max(abs(qx), abs(qy), abs(qz), abs(qw))
+    finite = np.isfinite(qx) and np.isfinite(qy) and np.isfinite(qz) and np.isfinite(qw)
+    if not (finite and scale > 0):
+        if first:
+            return 0.0, 0.0, 0.0, 1.0
+        return st[_Q], st[_Q + 1], st[_Q + 2], st[_Q + 3]
+    x, y, z, w = qx / scale, qy / scale, qz / scale, qw / scale
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    return x / norm, y / norm, z / norm, w / norm
+
+
+@numba.njit(cache=True, inline="always")
+def _rpy(x, y, z, w):
+    """``quat_to_rpy`` of one unit quaternion."""
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+@numba.njit(cache=True, inline="always")
+def _rotvec(x, y, z, w):
+    """The rotation vector (rad) of a quaternion (x, y, z, w), the shorter way round."""
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    s = np.sqrt(x * x + y * y + z * z)
+    scale = 2 * np.arctan2(s, w) / s if s > 1e-12 else 2.0
+    return x * scale, y * scale, z * scale
+
+
+@numba.njit(cache=True, inline="always")
+def _extremes(st, lo, hi, c, v):
+    """Running minimum and maximum of channel ``c`` (slots ``lo + c``, ``hi + c``); NaN sticks."""
+    m = st[lo + c]
+    if v < m or v != v:
+        st[lo + c] = v
+    m = st[hi + c]
+    if v > m or v != v:
+        st[hi + c] = v
+
+
+@numba.njit(cache=True, inline="always")
+def _turn(a, b):
+    """The step from angle ``a`` to ``b`` (rad), wrapped to [-pi, pi)."""
+    return (b - a + np.pi) % (2 * np.pi) - np.pi
+
+
+@numba.njit(cache=True, inline="always")
+def _step(st, iv, t, row, max_speed, max_jump):
+    """One accepted pose (``row``: t bits, x y z, quaternion x y z w) into the state; the step
+    (displacement, change of angles) is left out at a jump, as in ``KindFeatures``."""
+    first = iv[_N] == 0
+    ux, uy, uz, uw = _unit(st, row[4], row[5], row[6], row[7], first)
+    roll, pitch, yaw = _rpy(ux, uy, uz, uw)
+    if first:
+        iv[_T0] = t
+        st[_RAW], st[_RAW + 1], st[_RAW + 2] = row[1], row[2], row[3]
+        st[_RAW + 3], st[_RAW + 4], st[_RAW + 5] = roll, pitch, yaw
+        st[_QC], st[_QC + 1], st[_QC + 2], st[_QC + 3] = -ux, -uy, -uz, uw
+        st[_Q], st[_Q + 1], st[_Q + 2], st[_Q + 3] = ux, uy, uz, uw
+    dx, dy, dz = row[1] - st[_RAW], row[2] - st[_RAW + 1], row[3] - st[_RAW + 2]
+    dr, dp, dw = _turn(st[_RAW + 3], roll), _turn(st[_RAW + 4], pitch), _turn(st[_RAW + 5], yaw)
+    st[_RAW], st[_RAW + 1], st[_RAW + 2] = row[1], row[2], row[3]
+    st[_RAW + 3], st[_RAW + 4], st[_RAW + 5] = roll, pitch, yaw
+    dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+    reach = max_jump
+    if max_speed >= 0:
+        reach = min(reach, max_speed * (t - (t if first else iv[_TLAST])) / 1e9)
+    jump = not first and dist > reach
+    if jump:
+        dx = dy = dz = dr = dp = dw = dist = 0.0
+    st[_REL] += dx
+    st[_REL + 1] += dy
+    st[_REL + 2] += dz
+    st[_REL + 3] += dr
+    st[_REL + 4] += dp
+    st[_REL + 5] += dw
+    cx, cy, cz, cw = st[_QC], st[_QC + 1], st[_QC + 2], st[_QC + 3]
+    if jump:  # q_k * c' = q_{k-1} * c
+        ax, ay, az, aw = _qmul(-ux, -uy, -uz, uw, st[_Q], st[_Q + 1], st[_Q + 2], st[_Q + 3])
+        cx, cy, cz, cw = _qmul(ax, ay, az, aw, cx, cy, cz, cw)
+        st[_QC], st[_QC + 1], st[_QC + 2], st[_QC + 3] = cx, cy, cz, cw
+    rx, ry, rz, rw = _qmul(ux, uy, uz, uw, cx, cy, cz, cw)
+    st[_REL + 6], st[_REL + 7], st[_REL + 8] = _rotvec(rx, ry, rz, rw)
+    st[_Q], st[_Q + 1], st[_Q + 2], st[_Q + 3] = ux, uy, uz, uw
+    st[_PATH] += dist
+    after = iv[_CONTACT] != 0
+    for c in range(9):
+        _extremes(st, _MIN, _MAX, c, st[_REL + c])
+        if after:
+            _extremes(st, _AMIN, _AMAX, c, st[_REL + c])
+    iv[_N] += 1
+    iv[_TLAST] = t
+
+
+@numba.njit(cache=True, nogil=True)
+def _pose_kernel(blk, start, st, tail, max_speed, max_jump) -> int:
+    """Accepted poses ``blk[start:]`` (rows of 8 float64: the time's int64 bits in ns, x y z in m,
+    quaternion x y z w) into the state ``st``, one at a time (any chunking does the same float
+    operations in the same order); ``max_speed < 0``: no speed limit. The tail ``tail[head :
+    head + count]`` holds (path, x, y, z) of the poses within ``TAIL_M`` of path of the latest one
+    and the last one before them. Returns the index reached: ``blk.shape[0]``, less when the tail
+    needs more rows (the caller grows it and calls again from there), -1 on inconsistent arrays
+    (shapes and tail slots are checked before any write)."""
+    if st.shape[0] != _ST_SIZE or blk.shape[1] != 8 or tail.shape[1] != 4 or start < 0:
+        return -1
+    iv = st[_F_SIZE:].view(np.int64)
+    times = blk.view(np.int64)
+    cap = tail.shape[0]
+    head, count = iv[_HEAD], iv[_COUNT]
+    if head < 0 or count < 0 or head + count > cap:
+        return -1
+    for k in range(start, blk.shape[0]):
+        if head + count >= cap:
+            if 2 * head < cap:
+                iv[_HEAD], iv[_COUNT] = head, count
+                return k
+            tail[:count] = tail[head : head + count].copy()
+            head = 0
+        _step(st, iv, times[k, 0], blk[k], max_speed, max_jump)
+        i = head + count
+        tail[i, 0], tail[i, 1], tail[i, 2], tail[i, 3] = st[_PATH], st[_REL], st[_REL + 1], st[_REL + 2]
+        count += 1
+        limit = st[_PATH] - TAIL_M
+        while count >= 2 and tail[head + 1, 0] <= limit:
+            head += 1
+            count -= 1
+    iv[_HEAD], iv[_COUNT] = head, count
+    return blk.shape[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _wrench_kernel(w, st) -> int:
+    """Wrench samples ``w`` (n, 6: N, N m) into the state, one at a time; rows with a value that is
+    not finite are skipped. Returns the rows taken, -1 on bad shapes."""
+    if st.shape[0] != _ST_SIZE or w.shape[1] != 6:
+        return -1
+    iv = st[_F_SIZE:].view(np.int64)
+    taken = 0
+    for k in range(w.shape[0]):
+        finite = True
+        for c in range(6):
+            finite = finite and np.isfinite(w[k, c])
+        if not finite:
+            continue
+        if iv[_WN] == 0:
+            st[_W0 : _W0 + 6] = w[k]
+        for c in range(6):
+            v = w[k, c] - st[_W0 + c]
+            st[_WSUM + c] += v
+            st[_WMIN + c] = min(st[_WMIN + c], v)
+            st[_WMAX + c] = max(st[_WMAX + c], v)
+            st[_WLAST + c] = v
+        iv[_WN] += 1
+        taken += 1
+    return taken
+
+
+@numba.njit(cache=True, nogil=True)
+def _features_kernel(st, tail, out, wrench) -> int:
+    """The pose, path, duration (and with ``wrench`` the wrench) columns of the state into
+    ``out[:_GEOMETRY]`` (``[:_GEOMETRY + 24]``); 0, or -1 on bad shapes."""
+    if st.shape[0] != _ST_SIZE or tail.shape[1] != 4 or out.shape[0] < _GEOMETRY + (24 if wrench else 0):
+        return -1
+    iv = st[_F_SIZE:].view(np.int64)
+    head, count = iv[_HEAD], iv[_COUNT]
+    if head < 0 or count < 0 or head + count > tail.shape[0]:
+        return -1
+    touched = iv[_CONTACT] != 0
+    c0, lo, hi = (_CREL, _AMIN, _AMAX) if touched else (_REL, _REL, _REL)
+    for c in range(9):
+        rel, at = st[_REL + c], st[c0 + c]
+        row = (at, rel, rel - at, st[_MIN + c], st[_MAX + c], st[lo + c] - at, st[hi + c] - at)
+        for part in range(7):
+            out[part * 9 + c] = row[part]
+    tx = ty = tz = 0.0
+    if count:
+        a, b = head, head + count - 1
+        tx, ty, tz = tail[b, 1] - tail[a, 1], tail[b, 2] - tail[a, 2], tail[b, 3] - tail[a, 3]
+        norm = np.sqrt(tx * tx + ty * ty + tz * tz)
+        norm = 1e-9 if 1e-9 > norm else norm
+        tx, ty, tz = tx / norm, ty / norm, tz / norm
+    path_c = st[_CPATH] if touched else st[_PATH]
+    t_c = iv[_TC] if touched else iv[_TLAST]
+    rest = (tx, ty, tz, path_c, st[_PATH] - path_c, st[_PATH],
+            (t_c - iv[_T0]) / 1e9, (iv[_TLAST] - t_c) / 1e9, (iv[_TLAST] - iv[_T0]) / 1e9)  # fmt: skip
+    for j in range(9):
+        out[63 + j] = rest[j]
+    if wrench:
+        n = iv[_WN]
+        for c in range(6):
+            if n:
+                out[_GEOMETRY + c] = st[_WSUM + c] / n
+                out[_GEOMETRY + 6 + c] = st[_WMIN + c]
+                out[_GEOMETRY + 12 + c] = st[_WMAX + c]
+                out[_GEOMETRY + 18 + c] = st[_WLAST + c]
+            else:
+                for p in range(4):
+                    out[_GEOMETRY + 6 * p + c] = np.nan
+    return 0
+
+
 class KindFeatures:
     """The kind features of one run, as its samples arrive (pure, O(1) memory per run but the tail).
 
     ``push(t, xyz, quat)`` adds accepted poses (int ns, m, quaternions x y z w); ``contact()``
     marks first contact at the latest pose; ``push_wrench(t, w)`` adds wrench samples (N, N m);
     ``push_symbols(s)`` adds grammar symbols; ``features()`` is the feature row of the run so far.
-    Every update is a sequential recurrence (``np.add.accumulate``, running extremes), so any
-    chunking gives the same bits.
+    Every update is a compiled sequential recurrence over the samples (running sums and extremes,
+    one pose or wrench sample at a time), so any chunking gives the same bits, at a cost per
+    sample that does not depend on the run's length; only the tail (the last ``TAIL_M`` of path)
+    is kept.
 
     Parameters
     ----------
@@ -231,143 +441,87 @@ class KindFeatures:
         self.max_speed, self.max_jump = max_speed, max_jump
         self.base, self.n_phases, self.wrench = base, n_phases, wrench
         self._phases = PhaseCounts(n_phases, base) if base else None
-        self.n = 0
-        self.t0 = self.t_last = self.t_contact = 0
-        k = len(CHANNELS)
-        self._raw = np.zeros(6)
-        self._rel = np.zeros(k)
-        self._min = np.zeros(k)
-        self._max = np.zeros(k)
-        self._q = np.array([0.0, 0.0, 0.0, 1.0])
-        self._qc = self._q.copy()
-        self._path = 0.0
-        self._contact: tuple[np.ndarray, float] | None = None
-        self._amin = np.full(k, np.inf)
-        self._amax = np.full(k, -np.inf)
-        self._tail_s: list[float] = []
-        self._tail_p: list[np.ndarray] = []
-        self._w0: np.ndarray | None = None
-        self._wn = 0
-        self._wsum = np.zeros(6)
-        self._wmin = np.full(6, np.inf)
-        self._wmax = np.full(6, -np.inf)
-        self._wlast = np.zeros(6)
-
-    @property
-    def width(self) -> int:
-        return len(feature_names(self.wrench)) + (self.n_phases * self.base if self.base else 0)
+        self._speed = -1.0 if max_speed is None else float(max_speed)
+        self._st = _initial_state()
+        self._iv = self._st[_F_SIZE:].view(np.int64)
+        self._tail = np.zeros((_TAIL_ROWS, 4))
+        self._profile = n_phases * base if base else 0
+        self.width = _GEOMETRY + (24 if wrench else 0) + self._profile
+        """Columns of the feature row: ``feature_names(wrench)``, then the grammar profile."""
 
     @property
     def in_contact(self) -> bool:
-        return self._contact is not None
+        return bool(self._iv[_CONTACT])
+
+    @property
+    def n(self) -> int:
+        """Poses pushed."""
+        return int(self._iv[_N])
+
+    @property
+    def t_last(self) -> int:
+        """Time of the latest pose (ns; 0 before any)."""
+        return int(self._iv[_TLAST])
 
     def push(self, t, xyz, quat) -> None:
         """Add accepted poses: times (int ns, increasing), positions (m), quaternions (x, y, z, w)."""
         t = np.asarray(t, dtype=np.int64).reshape(-1)
         if not t.size:
             return
-        q = unit_quaternions(np.asarray(quat, dtype=float).reshape(-1, 4), self._q if self.n else None)
-        raw = np.c_[np.asarray(xyz, dtype=float).reshape(-1, 3), quat_to_rpy(q)]
-        if self.n == 0:
-            self.t0, self._raw, self._qc, self._q = int(t[0]), raw[0].copy(), _conj(q[0]), q[0].copy()
-        prev_t = np.r_[self.t_last if self.n else t[0], t[:-1]]
-        d = np.diff(np.vstack([self._raw, raw]), axis=0)
-        d[:, 3:] = _wrap(d[:, 3:])
-        dist = np.sqrt((d[:, :3] ** 2).sum(axis=1))
-        reach = np.full(t.size, self.max_jump)
-        if self.max_speed is not None:
-            reach = np.minimum(reach, self.max_speed * (t - prev_t) / 1e9)
-        if not self.n:
-            reach[0] = np.inf
-        jump = dist > reach
-        d[jump] = 0.0
-        dist[jump] = 0.0
-        rel = np.add.accumulate(np.vstack([self._rel[:6], d]), axis=0)[1:]
-        rel = np.c_[rel, self._rotation(q, jump)]
-        s = np.add.accumulate(np.r_[self._path, dist])[1:]
-        self._min = np.minimum(self._min, rel.min(axis=0))
-        self._max = np.maximum(self._max, rel.max(axis=0))
-        if self._contact is not None:
-            self._amin = np.minimum(self._amin, rel.min(axis=0))
-            self._amax = np.maximum(self._amax, rel.max(axis=0))
-        self._tail_s.extend(s.tolist())
-        self._tail_p.extend(rel[:, :3])
-        self._trim_tail()
-        self._raw, self._rel, self._path = raw[-1].copy(), rel[-1].copy(), float(s[-1])
-        self.n += t.size
-        self.t_last = int(t[-1])
+        blk = np.empty((t.size, 8))
+        blk.view(np.int64)[:, 0] = t
+        blk[:, 1:4] = np.asarray(xyz, dtype=float).reshape(-1, 3)
+        blk[:, 4:] = np.asarray(quat, dtype=float).reshape(-1, 4)
+        self.push_block(blk)
 
-    def _rotation(self, q: np.ndarray, jump: np.ndarray) -> np.ndarray:
-        """World-frame rotation vectors of ``q_k * correction`` (the correction starts as the first
-        orientation's inverse; at a jump it absorbs the jump's rotation), shape (n, 3)."""
-        out = np.empty((q.shape[0], 3))
-        cuts = [0, *np.flatnonzero(jump).tolist(), q.shape[0]]
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-            if a < b and jump[a]:  # q_a * c' = q_prev * c
-                self._qc = _qmul(_qmul(_conj(q[a]), self._q), self._qc)
-            if a < b:
-                out[a:b] = _rotvec(_qmul(q[a:b], self._qc))
-                self._q = q[b - 1].copy()
-        return out
-
-    def _trim_tail(self) -> None:
-        """Keep the poses within ``TAIL_M`` of path of the latest one, and the last one before them."""
-        s, limit = self._tail_s, self._tail_s[-1] - TAIL_M
-        k = int(np.searchsorted(np.asarray(s), limit, side="right")) - 1  # last index with s <= limit
-        if k > 0:
-            del self._tail_s[:k], self._tail_p[:k]
+    def push_block(self, blk: np.ndarray) -> None:
+        """Add accepted poses as rows of 8 float64 (C order): the time's int64 bits (ns), x y z (m),
+        quaternion x y z w; what ``push`` builds, and the live queue holds."""
+        k = 0
+        while k < blk.shape[0]:
+            k = _pose_kernel(blk, k, self._st, self._tail, self._speed, float(self.max_jump))
+            if k < 0:
+                raise ValueError("kind features: inconsistent state or pose block")
+            if k < blk.shape[0]:  # the tail is full: twice the rows, the held ones first
+                head, count = int(self._iv[_HEAD]), int(self._iv[_COUNT])
+                tail = np.zeros((2 * self._tail.shape[0], 4))
+                tail[:count] = self._tail[head : head + count]
+                self._tail, self._iv[_HEAD] = tail, 0
 
     def contact(self) -> None:
         """First contact is at the latest pose (only the first call counts)."""
-        if self._contact is None and self.n:
-            self._contact = (self._rel.copy(), self._path)
-            self.t_contact = self.t_last
-            self._amin, self._amax = self._rel.copy(), self._rel.copy()
+        st, iv = self._st, self._iv
+        if not iv[_CONTACT] and iv[_N]:
+            st[_CREL : _CREL + 9] = st[_REL : _REL + 9]
+            st[_CPATH] = st[_PATH]
+            iv[_TC] = iv[_TLAST]
+            st[_AMIN : _AMIN + 9] = st[_AMAX : _AMAX + 9] = st[_REL : _REL + 9]
+            iv[_CONTACT] = 1
 
     def push_wrench(self, t, w) -> None:
         """Add wrench samples (Fx Fy Fz in N, Mx My Mz in N m), shape (n, 6)."""
-        w = np.asarray(w, dtype=float).reshape(-1, 6)
-        w = w[np.isfinite(w).all(axis=1)]
-        if not w.size:
-            return
-        if self._w0 is None:
-            self._w0 = w[0].copy()
-        rel = w - self._w0
-        self._wsum = np.add.accumulate(np.vstack([self._wsum, rel]), axis=0)[-1]
-        self._wn += len(rel)
-        self._wmin = np.minimum(self._wmin, rel.min(axis=0))
-        self._wmax = np.maximum(self._wmax, rel.max(axis=0))
-        self._wlast = rel[-1].copy()
+        w = np.ascontiguousarray(np.asarray(w, dtype=float).reshape(-1, 6))
+        if w.size and _wrench_kernel(w, self._st) < 0:
+            raise ValueError("kind features: inconsistent state")
 
     def push_symbols(self, symbols) -> None:
         """Add grammar symbols (the run's, in order)."""
         if self._phases is not None:
-            for s in np.asarray(symbols, dtype=np.int64).reshape(-1).tolist():
-                self._phases.push(s)
+            self._phases.push(np.asarray(symbols, dtype=np.int64).reshape(-1))
+
+    def push_symbol(self, symbol: int) -> None:
+        """``push_symbols`` of one int (the live path)."""
+        if self._phases is not None:
+            self._phases.push_one(symbol)
 
     def features(self) -> np.ndarray:
         """The feature row of the run so far, shape (width,); before first contact the contact is now."""
-        rel, path = self._contact if self._contact is not None else (self._rel, self._path)
-        t_c = self.t_contact if self._contact is not None else self.t_last
-        amin = self._amin if self._contact is not None else self._rel
-        amax = self._amax if self._contact is not None else self._rel
-        tail = np.zeros(3)
-        if self._tail_p:
-            tail = self._tail_p[-1] - self._tail_p[0]
-            tail = tail / max(float(np.sqrt((tail**2).sum())), 1e-9)
-        parts = [
-            rel, self._rel, self._rel - rel, self._min, self._max, amin - rel, amax - rel, tail,
-            [path, self._path - path, self._path],
-            [(t_c - self.t0) / 1e9, (self.t_last - t_c) / 1e9, (self.t_last - self.t0) / 1e9],
-        ]  # fmt: skip
-        if self.wrench:
-            if self._wn:
-                parts += [self._wsum / self._wn, self._wmin, self._wmax, self._wlast]
-            else:
-                parts += [np.full(24, np.nan)]
+        out = np.empty(self.width)
+        if _features_kernel(self._st, self._tail, out, self.wrench) < 0:
+            raise ValueError("kind features: inconsistent state")
         if self._phases is not None:
-            parts.append(self._phases.profile())
-        return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
+            out[out.size - self._profile :] = self._phases.profile()
+        return out
 
 
 def kind_features(
@@ -481,12 +635,17 @@ def _forest_kernel(X, left, right, feature, threshold, nan_left, value, roots, o
 
 
 def load_forest_kernel() -> None:
-    """Load the compiled forest kernel now rather than at a robot's first contact (from numba's
-    cache a few tenths of a second; the first compile on a new install a few seconds)."""
+    """Load the compiled kind kernels (the forests' and the features') now rather than at a
+    robot's first symbol or contact (from numba's cache a few tenths of a second; the first
+    compile on a new install a few seconds)."""
     leaf = np.full(1, -1, np.int64)
     one = TreeEnsemble(np.zeros(1), leaf, leaf, np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool),
                        np.ones((1, 1)), np.zeros(1, np.int64), 0)  # fmt: skip
     one.predict_proba(np.zeros((1, 1)))
+    f = KindFeatures()
+    f.push([0], [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0, 1.0]])
+    f.push_wrench([0], np.zeros((1, 6)))
+    f.features()
 
 
 def default_forest(random_state: int = 0) -> RandomForestClassifier:
@@ -527,7 +686,12 @@ class KindClassifier(ClassifierMixin, BaseEstimator):
         self.combine = combine
 
     def _cols(self, X: np.ndarray) -> np.ndarray:
-        return X if self.columns is None else X[:, list(self.columns)]
+        if self.columns is None:
+            return X
+        cached = self.__dict__.get("_col_index")
+        if cached is None or cached[0] is not self.columns:  # an index array, made once (~5 us a call)
+            cached = self.__dict__["_col_index"] = (self.columns, np.asarray(list(self.columns), dtype=np.intp))
+        return X[:, cached[1]]
 
     def fit(self, X, y):
         X, y = validate_data(self, X, y, ensure_all_finite="allow-nan")
@@ -596,11 +760,19 @@ class KindClassifier(ClassifierMixin, BaseEstimator):
         total = score.sum(axis=1, keepdims=True)
         return np.where(total > 0, score / np.where(total > 0, total, 1.0), 1.0 / len(self.classes_))
 
+    def _known(self) -> dict:
+        """The training kinds by their signs per axis (made once per fit: the live path asks often)."""
+        cached = self.__dict__.get("_known_kinds")
+        if cached is None or cached[0] is not self.classes_:
+            known = {tuple(row): k for row, k in zip(self.signs_.tolist(), self.classes_.tolist(), strict=True)}
+            cached = self.__dict__["_known_kinds"] = (self.classes_, known)
+        return cached[1]
+
     def predict_from_axes(self, p: np.ndarray) -> np.ndarray:
         """The kinds from ``axis_proba``'s output (signed-axis kinds), so one forest pass gives
         both the kind and the per-axis scores."""
         if self.combine == "any":
-            known = {tuple(row): k for row, k in zip(self.signs_.tolist(), self.classes_.tolist(), strict=True)}
+            known = self._known()
             signs = (p.argmax(axis=2) - 1).tolist()
             return np.array(
                 [known.get(tuple(r)) or kind_label(dict(zip(self.axes_, r, strict=True)), self.axes_) for r in signs]
@@ -648,24 +820,29 @@ def run_features(
     )  # fmt: skip
 
 
-MAX_QUEUED = 4096
-"""Poses queued before first contact (the features are integrated only when they are needed: at
-contact, at each evaluation, and every this many poses, which bounds the queue)."""
+_POSE_ROW = struct.Struct("<q7d")
+"""One queued pose of ``KindTracker``: time (int ns), x y z (m), quaternion x y z w; the layout of
+``KindFeatures.push_block``'s rows (64 bytes)."""
+_WRENCH_ROW = struct.Struct("<6d")
+MAX_WRENCH_QUEUED = 256
+"""Wrench samples a tracker holds before it integrates them (they are needed only at an evaluation)."""
 
 
 class KindTracker:
     """The kind online, from first contact on: poses in, the kind and a score per axis out.
 
-    The pipeline pushes the run's accepted poses (``push``) and wrench samples (``push_wrench``)
-    as they come and hands over each batch of annotations with the sample that completed each
-    symbol (``annotate``). Poses are integrated up to each annotation's sample, so any chunking of
-    the poses gives the same output. First contact is the first annotation whose behavior differs
-    from the run's first annotated behavior (the rolling classifier's view of the end of the first
-    behavior segment); without a behavior tracker the kind comes only with the final annotation.
-    From contact on the kind is re-evaluated every ``every_s`` seconds of the run's own clock and
-    carried on every annotation in between; ``flush`` gives it to the final annotation.
-    Wrench samples count from the moment they are pushed (live, a wrench that arrives after the
-    poses of its time enters the next evaluation).
+    The pipeline pushes the run's accepted poses (``push``, ``push_one``) and wrench samples
+    (``push_wrench``) as they come and hands over each batch of annotations with the sample that
+    completed each symbol (``annotate``). A pose is queued as one packed row (no array per pose)
+    and integrated up to each annotation's sample (at contact, at an evaluation, and at the end
+    of every ``annotate`` call), so any chunking of the poses gives the same output and the queue
+    holds only the poses after the last annotated one. First contact is the first annotation
+    whose behavior differs from the run's first annotated behavior (the rolling classifier's view
+    of the end of the first behavior segment); without a behavior tracker the kind comes only with
+    the final annotation. From contact on the kind is re-evaluated every ``every_s`` seconds of
+    the run's own clock and carried on every annotation in between; ``flush`` gives it to the
+    final annotation. Wrench samples count from the moment they are pushed (live, a wrench that
+    arrives after the poses of its time enters the next evaluation).
 
     Scores: for signed-axis kinds, P(+) - P(-) per axis in [-1, 1]; otherwise P(kind) per kind.
     """
@@ -687,11 +864,10 @@ class KindTracker:
 
     def _reset(self) -> None:
         self._feats = self.settings.features()
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self._one_t: list[int] = []  # single poses, made into one array chunk when needed
-        self._one_pq: list[tuple[float, ...]] = []
-        self._queued = 0  # poses in _pending and _one_t
+        self._queue = bytearray()  # poses not integrated yet (_POSE_ROW each), from run sample _feats.n on
+        self._wrenches = bytearray()  # wrench samples not integrated yet (_WRENCH_ROW each)
         self._first: str | None = None
+        self._touched = False
         self._next: int | None = None
         self.kind, self.scores = "", {}
 
@@ -699,46 +875,51 @@ class KindTracker:
         """Queue accepted poses (int ns, m, quaternions x y z w); integrated at the next annotation."""
         t = np.asarray(t, dtype=np.int64).reshape(-1)
         if t.size:
-            self._chunk_singles()
-            self._queued += t.size
-            self._pending.append(
-                (t, np.asarray(xyz, dtype=float).reshape(-1, 3), np.asarray(quat, dtype=float).reshape(-1, 4))
-            )
+            blk = np.empty((t.size, 8))
+            blk.view(np.int64)[:, 0] = t
+            blk[:, 1:4] = np.asarray(xyz, dtype=float).reshape(-1, 3)
+            blk[:, 4:] = np.asarray(quat, dtype=float).reshape(-1, 4)
+            self._queue += blk.data
 
     def push_one(self, t: int, xyz, quat) -> None:
-        """Queue one accepted pose (int ns, m, quaternion x y z w) without making arrays for it: the
-        pipeline's per-pose path; the same as ``push([t], [xyz], [quat])``."""
-        self._one_t.append(t)
-        self._one_pq.append((*xyz, *quat))
-        self._queued += 1
-
-    def _chunk_singles(self) -> None:
-        if self._one_t:
-            pq = np.array(self._one_pq, dtype=float)
-            self._pending.append((np.array(self._one_t, dtype=np.int64), pq[:, :3], pq[:, 3:]))
-            self._one_t, self._one_pq = [], []
+        """Queue one accepted pose (int ns, m, quaternion x y z w) as one packed row: the pipeline's
+        per-pose path; the same as ``push([t], [xyz], [quat])``."""
+        try:
+            self._queue += _POSE_ROW.pack(t, *xyz, *quat)
+        except (struct.error, TypeError):  # not plain numbers: the array path converts or refuses them
+            self.push([t], [xyz], [quat])
 
     def push_wrench(self, t, w) -> None:
         """Wrench samples (N, N m), shape (n, 6)."""
-        self._feats.push_wrench(t, w)
+        try:
+            one = _WRENCH_ROW.pack(*w[0]) if len(w) == 1 else None
+        except (struct.error, TypeError):
+            one = None
+        if one is not None:
+            self._wrenches += one
+        else:
+            self._wrenches += np.ascontiguousarray(np.asarray(w, dtype=float).reshape(-1, 6)).data
+        if len(self._wrenches) >= MAX_WRENCH_QUEUED * _WRENCH_ROW.size:
+            self._integrate_wrench()
+
+    def _integrate_wrench(self) -> None:
+        if self._wrenches:
+            buf, self._wrenches = self._wrenches, bytearray()
+            self._feats.push_wrench(None, np.frombuffer(buf, np.float64).reshape(-1, 6))
 
     def _integrate(self, upto: int | None) -> None:
         """Integrate queued poses with run sample index <= ``upto`` (all when None)."""
-        need = None if upto is None else upto + 1 - self._feats.n
-        if need is not None and need <= 0:
+        size = _POSE_ROW.size
+        have = len(self._queue) // size
+        k = have if upto is None else min(upto + 1 - self._feats.n, have)
+        if k <= 0:
             return
-        self._chunk_singles()
-        if len(self._pending) > 1:  # one push for all of them (any chunking gives the same bits)
-            self._pending = [tuple(np.concatenate(c) for c in zip(*self._pending, strict=True))]
-        if not self._pending:
-            return
-        t, p, q = self._pending[0]
-        k = t.size if need is None else min(need, t.size)
-        self._feats.push(t[:k], p[:k], q[:k])
-        self._queued -= k
-        self._pending = [] if k == t.size else [(t[k:], p[k:], q[k:])]
+        blk = np.frombuffer(self._queue, np.float64, 8 * k).reshape(k, 8).copy()  # no view left on the queue
+        del self._queue[: k * size]
+        self._feats.push_block(blk)
 
     def _evaluate(self) -> None:
+        self._integrate_wrench()
         X = self._feats.features()[None, :]
         m = self.model
         if m.axes_ and X.shape[1] == m.n_features_in_:
@@ -753,35 +934,32 @@ class KindTracker:
         """The annotations with the kind set from first contact on (``samples``: the run sample
         that completed each annotation's symbol; ``symbols``: those symbols)."""
         out = []
+        upto = None
         for a, sample, sym in zip(annotations, samples, symbols, strict=True):
             upto = int(sample)
-            self._feats.push_symbols([sym])
+            self._feats.push_symbol(int(sym))
             if self._first is None:
                 self._first = a.behavior
-            elif not self._feats.in_contact and a.behavior != self._first:
+            elif not self._touched and a.behavior != self._first:
                 self._integrate(upto)
                 self._feats.contact()
-            if self._feats.in_contact:
+                self._touched = self._feats.in_contact
+            if self._touched:
                 t = self._time_at(upto)
                 if self._next is None or t >= self._next:
                     self._integrate(upto)
                     self._evaluate()
                     self._next = t + int(self.every_s * 1e9)
-            elif self._queued > MAX_QUEUED:
-                self._integrate(upto)
             out.append(replace(a, kind=self.kind, kind_scores=dict(self.scores)) if self.kind else a)
+        if upto is not None:
+            self._integrate(upto)
         return out
 
     def _time_at(self, sample: int) -> int:
         """Time (ns) of the run's pose ``sample`` (integrated or queued)."""
-        k = sample - self._feats.n
-        if k < 0:
-            return self._feats.t_last
-        self._chunk_singles()
-        for t, _, _ in self._pending:
-            if k < t.size:
-                return int(t[k])
-            k -= t.size
+        at = (sample - self._feats.n) * _POSE_ROW.size
+        if 0 <= at < len(self._queue):
+            return int.from_bytes(self._queue[at : at + 8], "little", signed=True)
         return self._feats.t_last
 
     def flush(self, final=None):
