@@ -369,3 +369,123 @@ def test_compiled_forest_equals_scikit_learn_and_refuses_corrupt_trees():
         bad.left[bad.left >= 0] = corrupt
         with pytest.raises(ValueError, match="inconsistent"):
             bad.predict_proba(Xt[:1])
+
+
+def _reference_features(t, xyz, contact: int, w, max_jump: float):
+    """A plain numpy reading of the position, path, tail, duration and wrench columns (no speed
+    limit: a jump is a step longer than ``max_jump``), to check the compiled kernels against."""
+    d = np.diff(xyz, axis=0, prepend=xyz[:1])
+    d[np.sqrt((d**2).sum(axis=1)) > max_jump] = 0.0
+    rel, s = np.cumsum(d, axis=0), np.cumsum(np.sqrt((d**2).sum(axis=1)))
+    k = int(np.flatnonzero(s <= s[-1] - 0.003)[-1]) if s[-1] > 0.003 else 0
+    tail = rel[-1] - rel[k]
+    wr = w - w[0]
+    return {
+        "contact_x": rel[contact, 0], "end_y": rel[-1, 1], "between_z": rel[-1, 2] - rel[contact, 2],
+        "min_x": min(rel[:, 0].min(), 0.0), "max_z": max(rel[:, 2].max(), 0.0),
+        "after_min_y": rel[contact:, 1].min() - rel[contact, 1],
+        "after_max_x": rel[contact:, 0].max() - rel[contact, 0],
+        "tail_x": tail[0] / np.linalg.norm(tail), "tail_z": tail[2] / np.linalg.norm(tail),
+        "path_approach_m": s[contact], "path_m": s[-1], "duration_approach_s": (t[contact] - t[0]) / 1e9,
+        "duration_s": (t[-1] - t[0]) / 1e9, "wrench_mean_fx": wr[:, 0].mean(), "wrench_min_mz": wr[:, 5].min(),
+        "wrench_end_fy": wr[-1, 1],
+    }  # fmt: skip
+
+
+def test_compiled_features_equal_a_plain_numpy_reading_on_a_dense_walk_with_jumps():
+    rng = np.random.default_rng(4)
+    n = 3000  # 10 um steps: ~300 poses within the 3 mm tail, more than its first 64 rows
+    xyz = np.cumsum(rng.normal(0, 1e-5, (n, 3)) + [4e-6, -2e-6, 1e-6], axis=0)
+    xyz[1000:] += [0.0, 0.0, 0.05]  # the logger's change of reference, bridged
+    xyz[2200:] -= [0.03, 0.0, 0.0]
+    t = np.cumsum(rng.integers(4_000_000, 6_000_000, n)).astype(np.int64)
+    w = rng.normal(0, 2, (400, 6))
+    f = kind_features(t, xyz, contact_ns=int(t[1500]), wrench_t=np.arange(400), wrench=w, max_speed=None, max_jump=0.01)
+    ref = _reference_features(t, xyz, 1500, w, 0.01)
+    names = feature_names(True)
+    for name, want in ref.items():
+        assert f[names.index(name)] == pytest.approx(want, rel=1e-9, abs=1e-12), name
+
+
+def _tracker_stream(seed: int):
+    """A run with wrench samples and annotations (behavior ``b`` from sample 380 on), in time
+    order: ("w", i) wrench row i, ("a", k) annotation k; the tracker must have the poses up to an
+    annotation's sample before it."""
+    r = _run("+x-y+r", seed, jump=True)
+    rng = np.random.default_rng(seed)
+    w = rng.normal(0, 3, (r.t.size // 2, 6))
+    w[[7, 200]] = np.nan  # skipped, for any chunking
+    samples = np.sort(rng.choice(np.arange(r.t.size), 90, replace=False))
+    anns = [records.Annotation(int(r.t[s]), "a" if s < 380 else "b", {}, "", 0.0) for s in samples]
+    items = sorted(
+        [(2 * i + 1, 1, ("w", i)) for i in range(len(w))] + [(int(s), 0, ("a", k)) for k, s in enumerate(samples)]
+    )
+    return r, w, samples, anns, [it[2] for it in items]
+
+
+def _drive(tracker, seed, pose_cuts, singles, groups):
+    """The stream of ``_tracker_stream(seed)`` into ``tracker``: consecutive wrench rows or
+    annotations in groups of ``groups`` sizes; poses pushed one by one (``singles``) or in chunks
+    ending at ``pose_cuts``, each ahead of the annotation that needs it. Returns the annotations
+    and, per evaluation, the feature row it read with the poses, wrench rows and symbols then in."""
+    r, w, samples, anns, stream = _tracker_stream(seed)
+    symbols = (np.arange(samples.size) % 18 + 1).tolist()
+    seen, out, pushed, n_w = [], [], 0, 0
+    evaluate = tracker._evaluate
+
+    def recording():
+        evaluate()
+        f = tracker._feats
+        seen.append((f.features(), f.n, n_w, int(f._phases._held[0])))
+
+    tracker._evaluate = recording
+    cuts, i, g = sorted({*pose_cuts, r.t.size}), 0, 0
+    while i < len(stream):
+        part, what = [], stream[i][0]
+        while i < len(stream) and len(part) < groups[g % len(groups)] and stream[i][0] == what:
+            part.append(stream[i][1])
+            i += 1
+        g += 1
+        if what == "w":
+            tracker.push_wrench(None, w[part] if len(part) > 1 else [tuple(w[part[0]].tolist())])
+            n_w += len(part)
+            continue
+        need = int(samples[part[-1]]) + 1
+        while pushed < need:
+            if singles:
+                tracker.push_one(int(r.t[pushed]), tuple(r.xyz[pushed].tolist()), tuple(r.quat[pushed].tolist()))
+                pushed += 1
+            else:
+                end = next(c for c in cuts if c >= need)
+                tracker.push(r.t[pushed:end], r.xyz[pushed:end], r.quat[pushed:end])
+                pushed = end
+        out += tracker.annotate([anns[k] for k in part], samples[part].tolist(), [symbols[k] for k in part])
+    tracker.push(r.t[pushed:], r.xyz[pushed:], r.quat[pushed:])
+    out.append(tracker.flush(anns[-1]))
+    return out, seen
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2), pose_cuts=st.lists(st.integers(1, 699), max_size=12), singles=st.booleans(),
+       groups=st.lists(st.integers(1, 6), min_size=1, max_size=20))  # fmt: skip
+def test_tracker_any_chunking_of_poses_wrenches_and_annotations_gives_the_batch_features(
+    models, seed, pose_cuts, singles, groups
+):
+    m, s = models["kind"].estimator, models["kind"].kind_settings
+    out, seen = _drive(KindTracker(m, s), seed, pose_cuts, singles, groups)
+    one_by_one, _ = _drive(KindTracker(m, s), seed, [], True, [1])
+    assert out == one_by_one  # kinds and scores on every annotation, and the final one
+    r, w, samples, anns, _ = _tracker_stream(seed)
+    contact = int(r.t[samples[[a.behavior for a in anns].index("b")]])
+    first = next(k for k, a in enumerate(out) if a.kind)
+    assert anns[first].behavior == "b" and all(a.kind for a in out[first:]) and len(seen) >= 3
+    symbols = (np.arange(samples.size) % 18 + 1).tolist()
+    for row, n, n_w, n_sym in seen:  # each evaluation read the batch features of the run so far
+        batch = kind_features(r.t[:n], r.xyz[:n], r.quat[:n], contact_ns=contact, wrench_t=None, wrench=w[:n_w],
+                              symbols=symbols[:n_sym], max_speed=s.max_speed, max_jump=s.max_jump,
+                              base=s.base, n_phases=s.n_phases)  # fmt: skip
+        assert np.array_equal(row, batch, equal_nan=True)
+    assert seen[-1][1:] == (r.t.size, len(w), len(symbols))
+    p = m.axis_proba(seen[-1][0][None])
+    assert out[-1].kind == m.predict_from_axes(p)[0]
+    assert out[-1].kind_scores == dict(zip(m.axes_, (p[0, :, 2] - p[0, :, 0]).tolist(), strict=True))
