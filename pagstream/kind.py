@@ -634,6 +634,41 @@ def _forest_kernel(X, left, right, feature, threshold, nan_left, value, roots, o
     return 0
 
 
+@numba.njit(cache=True, nogil=True)
+def _axes_kernel(x, cols, nodes, values, roots, tree_axis, out) -> int:
+    """Sum over trees, in tree order, of each tree's leaf values into ``out[tree_axis[tree]]``
+    (``KindClassifier._packed``'s table; the row's feature f is ``x[cols[f]]``, compared in
+    float32 as scikit-learn's trees do); 0, or -1 on inconsistent arrays (checked before every
+    read; a walk stops after as many steps as the table has nodes)."""
+    m = nodes.shape[0]
+    if (nodes.shape[1] != 4 or values.shape[0] != m or values.shape[1] != out.shape[1]
+            or tree_axis.shape[0] != roots.shape[0]):  # fmt: skip
+        return -1
+    for j in range(roots.shape[0]):
+        node = roots[j]
+        steps = 0
+        while True:
+            if node < 0 or node >= m or steps > m:
+                return -1
+            left = int(nodes[node, 1])
+            if left < 0:
+                break
+            code = int(nodes[node, 3])
+            f = code // 2
+            if f < 0 or f >= cols.shape[0] or cols[f] < 0 or cols[f] >= x.shape[0]:
+                return -1
+            v = x[cols[f]]
+            go_left = code % 2 == 1 if np.isnan(v) else np.float64(np.float32(v)) <= nodes[node, 0]
+            node = left if go_left else int(nodes[node, 2])
+            steps += 1
+        a = tree_axis[j]
+        if a < 0 or a >= out.shape[0]:
+            return -1
+        for c in range(out.shape[1]):
+            out[a, c] += values[node, c]
+    return 0
+
+
 def load_forest_kernel() -> None:
     """Load the compiled kind kernels (the forests' and the features') now rather than at a
     robot's first symbol or contact (from numba's cache a few tenths of a second; the first
@@ -642,6 +677,8 @@ def load_forest_kernel() -> None:
     one = TreeEnsemble(np.zeros(1), leaf, leaf, np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool),
                        np.ones((1, 1)), np.zeros(1, np.int64), 0)  # fmt: skip
     one.predict_proba(np.zeros((1, 1)))
+    _axes_kernel(np.zeros(1), np.zeros(1, np.int64), np.zeros((1, 4)), np.zeros((1, 3)), np.zeros(0, np.int64),
+                 np.zeros(0, np.int64), np.zeros((1, 3)))  # fmt: skip
     f = KindFeatures()
     f.push([0], [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0, 1.0]])
     f.push_wrench([0], np.zeros((1, 6)))
@@ -734,6 +771,56 @@ class KindClassifier(ClassifierMixin, BaseEstimator):
             for col, c in enumerate(est.classes_.tolist()):
                 out[:, j, int(c) + 1] = p[:, col]
         return out
+
+    def _axis_proba_row(self, x: np.ndarray) -> np.ndarray:
+        """``_axis_proba`` of one feature row (float64, the model's width), shape (axes, 3): every
+        axis's compiled forest walked in one kernel call, reading the row's columns in place (the
+        live evaluation: the same sums in the same order, so the same bits)."""
+        packed = self._packed()
+        if packed is None:
+            return self._axis_proba(x[None, :])[0]
+        cols, nodes, values, roots, tree_axis, n_trees = packed
+        out = np.zeros((len(self.axes_), 3))
+        if _axes_kernel(x, cols, nodes, values, roots, tree_axis, out) != 0:
+            raise ValueError("kind forest: the model's tree arrays are inconsistent (corrupt model file?)")
+        for j, n in enumerate(n_trees):
+            if n:
+                out[j] /= n
+            else:
+                out[j, int(self._constant[j]) + 1] = 1.0
+        return out
+
+    def _packed(self):
+        """The per-axis forests as one node table (made once per fit; None unless every axis has a
+        compiled forest or a constant): columns read, nodes (threshold, left, right, 2 * feature +
+        NaN-goes-left; left -1 at a leaf), leaf values per sign (-, 0, +), tree roots, each tree's
+        axis, trees per axis. One row of nodes is 32 bytes, so a walk touches one cache line per
+        node instead of four arrays' (what a once-a-second evaluation mostly waits for)."""
+        cached = self.__dict__.get("_packed_forests")
+        if cached is not None and cached[0] is self.estimators_:
+            return cached[1]
+        ests = self.estimators_ if self.axes_ else []
+        packed = None
+        if ests and all(e is None or isinstance(e, TreeEnsemble) for e in ests):
+            nodes, values, roots, axis, n_trees, off = [], [], [], [], [], 0
+            for j, e in enumerate(ests):
+                n_trees.append(0 if e is None else int(e.roots.size))
+                if e is None:
+                    continue
+                left, right = np.where(e.left < 0, -1, e.left + off), np.where(e.right < 0, -1, e.right + off)
+                nodes.append(np.c_[e.threshold, left, right, 2 * e.feature + e.nan_left])
+                v = np.zeros((e.left.size, 3))
+                v[:, [int(c) + 1 for c in e.classes_.tolist()]] = e.value
+                values.append(v)
+                roots.append(e.roots + off)
+                axis.append(np.full(e.roots.size, j, np.int64))
+                off += e.left.size
+            cols = np.arange(self.n_features_in_) if self.columns is None else np.asarray(list(self.columns))
+            packed = (cols.astype(np.int64), np.ascontiguousarray(np.concatenate(nodes), dtype=np.float64),
+                      np.concatenate(values), np.concatenate(roots).astype(np.int64), np.concatenate(axis),
+                      n_trees) if nodes else None  # fmt: skip
+        self.__dict__["_packed_forests"] = (self.estimators_, packed)
+        return packed
 
     def axis_scores(self, X) -> np.ndarray:
         """A signed score per axis, P(+) - P(-) in [-1, 1], shape (n, axes)."""
@@ -920,12 +1007,13 @@ class KindTracker:
 
     def _evaluate(self) -> None:
         self._integrate_wrench()
-        X = self._feats.features()[None, :]
+        x = self._feats.features()
+        X = x[None, :]
         m = self.model
-        if m.axes_ and X.shape[1] == m.n_features_in_:
-            p = m._axis_proba(X)
-            self.kind = str(m.predict_from_axes(p)[0])
-            self.scores = {a: float(v) for a, v in zip(m.axes_, (p[0, :, 2] - p[0, :, 0]).tolist(), strict=True)}
+        if m.axes_ and x.shape[0] == m.n_features_in_:
+            p = m._axis_proba_row(x)
+            self.kind = str(m.predict_from_axes(p[None])[0])
+            self.scores = {a: float(v) for a, v in zip(m.axes_, (p[:, 2] - p[:, 0]).tolist(), strict=True)}
         else:
             self.kind = str(m.predict(X)[0])
             self.scores = {str(c): float(v) for c, v in zip(m.classes_, m.predict_proba(X)[0].tolist(), strict=True)}

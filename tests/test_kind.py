@@ -489,3 +489,24 @@ def test_tracker_any_chunking_of_poses_wrenches_and_annotations_gives_the_batch_
     p = m.axis_proba(seen[-1][0][None])
     assert out[-1].kind == m.predict_from_axes(p)[0]
     assert out[-1].kind_scores == dict(zip(m.axes_, (p[0, :, 2] - p[0, :, 0]).tolist(), strict=True))
+
+
+def test_one_row_path_walks_all_axes_in_one_table_with_the_same_bits_and_refuses_corrupt_ones():
+    from sklearn.ensemble import RandomForestClassifier
+
+    from pagstream.kind import KindClassifier
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(120, 10))
+    X[rng.random(X.shape) < 0.05] = np.nan
+    y = np.array(["+x-y", "-x", "none", "+x"])[rng.integers(0, 4, 120)]  # no run has +y: y is - or 0
+    y[:2] = ["+x-y+r", "-x+r"]  # r: + on two runs only
+    model = KindClassifier(RandomForestClassifier(40, random_state=0), columns=[9, 0, 2, 3, 5, 7, 1]).fit(X, y)
+    Xt = rng.normal(size=(200, 10)) * 2
+    Xt[rng.random(Xt.shape) < 0.1] = np.nan
+    for x in Xt:
+        assert np.array_equal(model._axis_proba_row(x), model.axis_proba(x[None])[0])
+    nodes = model._packed()[1]
+    nodes[nodes[:, 1] >= 0, 1] = 10**9  # a child outside the table
+    with pytest.raises(ValueError, match="inconsistent"):
+        model._axis_proba_row(Xt[0])
