@@ -296,7 +296,7 @@ def _step(st, iv, t, row, max_speed, max_jump):
     iv[_TLAST] = t
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)  # keeps the GIL: calls of a few us, as the encoder's
 def _pose_kernel(blk, start, st, tail, max_speed, max_jump) -> int:
     """Accepted poses ``blk[start:]`` (rows of 8 float64: the time's int64 bits in ns, x y z in m,
     quaternion x y z w) into the state ``st``, one at a time (any chunking does the same float
@@ -332,7 +332,7 @@ def _pose_kernel(blk, start, st, tail, max_speed, max_jump) -> int:
     return blk.shape[0]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)  # keeps the GIL: calls of a few us, as the encoder's
 def _wrench_kernel(w, st) -> int:
     """Wrench samples ``w`` (n, 6: N, N m) into the state, one at a time; rows with a value that is
     not finite are skipped. Returns the rows taken, -1 on bad shapes."""
@@ -359,7 +359,7 @@ def _wrench_kernel(w, st) -> int:
     return taken
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)  # keeps the GIL: calls of a few us, as the encoder's
 def _features_kernel(st, tail, out, wrench) -> int:
     """The pose, path, duration (and with ``wrench`` the wrench) columns of the state into
     ``out[:_GEOMETRY]`` (``[:_GEOMETRY + 24]``); 0, or -1 on bad shapes."""
@@ -634,7 +634,7 @@ def _forest_kernel(X, left, right, feature, threshold, nan_left, value, roots, o
     return 0
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)  # keeps the GIL: calls of a few us, as the encoder's
 def _axes_kernel(x, cols, nodes, values, roots, tree_axis, out) -> int:
     """Sum over trees, in tree order, of each tree's leaf values into ``out[tree_axis[tree]]``
     (``KindClassifier._packed``'s table; the row's feature f is ``x[cols[f]]``, compared in
