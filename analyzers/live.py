@@ -29,13 +29,12 @@ import zlib
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
-import orjson
-
 from pagstream import records as rec
 from pagstream.dcc import dcc_names, p_from_size
 from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
 from pagstream.errors import DecodeError, UsageError
 from pagstream.kind import KindTracker
+from pagstream.kind import feature_names as kind_feature_names
 from pagstream.pipeline import Event, Fault, RobotPipeline
 
 __all__ = ["Analyzer", "mcap_inputs", "shard_of", "shard_filter", "serve"]
@@ -139,6 +138,9 @@ class Analyzer:
         self._later: dict[str, dict[int, tuple[Any, int]]] = {}  # robot -> sample -> (attachment, log time)
         self._n_later = 0
         self._stale: set[str] = set()  # robots with annotations waiting at the last tick
+        self._ends: dict[str, tuple[rec.Outcome, Any, int]] = {}  # robot -> its run's end, waiting (defer)
+        self._parsers = {s: _parser(rec.RECORDS[s]) for s in rec.INPUT_STREAMS}
+        self._kind_reads_wrench = _reads_wrench((models or {}).get("kind"))
 
     # -- faults ---------------------------------------------------------------------------
     def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
@@ -171,31 +173,36 @@ class Analyzer:
 
         Consecutive single poses of one robot go to its pipeline as one batch (the pipeline gives
         the same events for any chunking), so a drained queue costs one encoder call per robot,
-        not one per pose; the batch is pushed before that robot's next other message and at the end."""
+        not one per pose; the batch is pushed before that robot's next other message and at the end.
+        Sequence numbers are counted per key once per call (``_count_burst``)."""
         now = time.monotonic() if now is None else now
         wall = None
-        pending: dict[str, list] = {}  # robot -> [(Pose, send-time attachment, log_time)]
-        routes, seen, loads, records, later = self._routes, self._seen, orjson.loads, rec.RECORDS, self._later
-        skip_wrench = self.sink is None  # a wrench is checked and counted; only a view uses it
-        for key, data, log_time, attachment in messages:
+        pending: dict[str, list] = {}  # robot -> [(Pose, attachment, log_time)]
+        counted: dict[str, tuple[str, list]] = {}  # key -> (robot, its attachments in order)
+        routes, seen, parsers = self._routes, self._seen, self._parsers if self.record is None else {}
+        skip_wrench = self.sink is None and not self._kind_reads_wrench  # checked and counted only
+        for key, data, log_time, att in messages:
             route = routes.get(key) or self._route(key)
             if route is None or not route[2]:
                 continue
             robot, stream, _ = route
             if log_time is None:
                 log_time = wall = wall or time.time_ns()
+            if att is not None:
+                if type(att) is not bytes:
+                    att = att.to_bytes() if hasattr(att, "to_bytes") else bytes(att)
+                c = counted.get(key)
+                if c is None:
+                    counted[key] = (robot, [att])
+                else:
+                    c[1].append(att)
+            seen[robot] = now
             try:
-                att = None if attachment is None else self._delivery(robot, key, attachment, now)
-                seen[robot] = now
-                cls = records.get(stream)
-                if cls is None or self.record is not None:
-                    record = self._parse(robot, stream, data, log_time)
-                else:  # the common case inline: orjson, then the record's own checks
-                    try:
-                        obj = loads(data)
-                        record = cls.from_json(obj) if type(obj) is dict else self._parse(robot, stream, data, log_time)
-                    except (orjson.JSONDecodeError, DecodeError):
-                        record = self._parse(robot, stream, data, log_time)  # the same, with its fault counted
+                parse = parsers.get(stream)
+                try:
+                    record = parse(data) if parse is not None else self._parse(robot, stream, data, log_time)
+                except DecodeError:
+                    record = self._parse(robot, stream, data, log_time)  # the same, with its fault counted
                 if record is None or (skip_wrench and stream == "wrench"):
                     continue
                 if stream == "pose":
@@ -203,38 +210,55 @@ class Analyzer:
                     continue
                 if robot in pending:
                     self._push_poses(robot, pending.pop(robot))
-                if robot in later and stream != "transition":  # the kind reads the wrench; a run's end
-                    self.annotate(robot)
-                self._attachment = att
-                self._send(robot, self._pipeline(robot).push(record, log_time), log_time)
+                self._push(robot, stream, record, att, log_time)
             except Exception as err:  # a live analyzer never dies on a bad message
                 self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
+        self._count_burst(counted, now)
         for robot, poses in pending.items():
             self._push_poses(robot, poses)
-        while self._n_later > MAX_LATER and later:
-            self.annotate(next(iter(later)))
+        while self._n_later > MAX_LATER and self._later:
+            self.annotate(next(iter(self._later)))
+
+    def _push(self, robot: str, stream: str, record, att: bytes | None, log_time: int) -> None:
+        """One record other than a single pose into its robot's pipeline. What waits for that robot
+        is made first (the kind reads a wrench after the symbols before it; a run's end comes before
+        anything of the next run); a run's end itself waits with the annotations (``defer``)."""
+        if (robot in self._later and stream != "transition") or robot in self._ends:
+            self.annotate(robot)
+        if stream == "outcome" and self._defer and robot in self.robots:
+            self._ends[robot] = (record, att, log_time)
+            return
+        self._attachment = att
+        self._send(robot, self._pipeline(robot).push(record, log_time), log_time)
 
     def annotate_some(self) -> bool:
-        """Make the waiting annotations of one robot (the one waiting longest, ``defer_annotations``);
-        whether others still wait. Never raises."""
-        if self._later:
-            self.annotate(next(iter(self._later)))
-        return bool(self._later)
+        """Make what waits for one robot (``defer_annotations``: its annotations, then its run's end;
+        the robot waiting longest); whether others still wait. Never raises."""
+        robot = next(iter(self._later), None) or next(iter(self._ends), None)
+        if robot is not None:
+            self.annotate(robot)
+        return bool(self._later or self._ends)
 
     def annotate(self, robot: str) -> None:
-        """Make and send a robot's waiting annotations (each with the send and log time of the pose
-        that completed its symbol)."""
+        """Make and send what waits for a robot: its annotations (each with the send and log time of
+        the pose that completed its symbol), then its run's end (the final annotation). Never raises."""
         waiting = self._later.pop(robot, None)
-        if waiting is None:
-            return
-        self._n_later -= len(waiting)
+        end = self._ends.pop(robot, None)
         p = self.robots.get(robot)
-        try:
-            for ev in p.annotations() if p is not None else ():
-                self._attachment, log_time = waiting.get(ev.sample, (None, time.time_ns()))
-                self._send(robot, [ev], log_time)
-        except Exception as err:  # a live analyzer never dies on a bad message
-            self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
+        if waiting is not None:
+            self._n_later -= len(waiting)
+            try:
+                for ev in p.annotations() if p is not None else ():
+                    self._attachment, log_time = waiting.get(ev.sample, (None, time.time_ns()))
+                    self._send(robot, [ev], log_time)
+            except Exception as err:  # a live analyzer never dies on a bad message
+                self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
+        if end is not None and p is not None:
+            outcome, self._attachment, log_time = end
+            try:
+                self._send(robot, p.push(outcome, log_time), log_time)
+            except Exception as err:
+                self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
 
     def _route(self, key: str) -> tuple[str, str, bool] | None:
         """``(robot, stream, wanted)`` of a key, remembered (bounded); None for a bad key (counted)."""
@@ -250,22 +274,30 @@ class Analyzer:
                 self._robot_keys.setdefault(robot, []).append(key)
         return route
 
-    def _delivery(self, robot: str, key: str, attachment, now: float) -> bytes | None:
-        """Count a sequenced message (24-byte attachment); the send time its outputs carry, or None."""
-        b = attachment if type(attachment) is bytes else (
-            attachment.to_bytes() if hasattr(attachment, "to_bytes") else bytes(attachment)
-        )  # fmt: skip
-        n = len(b)
-        if n == 24:
-            _, seq, sender = _SEQ.unpack(b)
-            e = self._ledger.get(key)
-            d = self.delivery.get(robot)
-            if e is not None and d is not None and e[0] == sender and e[1] == seq:  # the next one, in order
-                self._ledger[key] = (sender, seq + 1, e[2] + 1, e[3], now)
-                d[0] += 1
-            else:
-                self._count(robot, key, seq, sender, now)
-        return b[:8] if n >= 8 else None  # outputs carry the send time (latency), not the sequence
+    def _count_burst(self, counted: dict[str, tuple[str, list]], now: float) -> None:
+        """Count the sequenced messages of one ``handle_many`` call (``counted``: key -> robot and its
+        messages' attachments, in order): a key whose numbers simply continue (one sender, no gap,
+        the usual case) in one step; any other through ``_count`` one by one."""
+        ledger, delivery = self._ledger, self.delivery
+        for key, (robot, atts) in counted.items():
+            n = len(atts)
+            e, d = ledger.get(key), delivery.get(robot)
+            if e is not None and d is not None:
+                blob = b"".join(atts)
+                if len(blob) == 24 * n:
+                    sender, expected = e[0], e[1]
+                    for _, seq, snd in _SEQ.iter_unpack(blob):
+                        if seq != expected or snd != sender:
+                            break
+                        expected += 1
+                    else:
+                        ledger[key] = (sender, expected, e[2] + n, e[3], now)
+                        d[0] += n
+                        continue
+            for b in atts:
+                if len(b) == 24:
+                    _, seq, sender = _SEQ.unpack(b)
+                    self._count(robot, key, seq, sender, now)
 
     def _parse(self, robot: str, stream: str, data: bytes, log_time: int):
         """The record of one input message, or None (a fault counted); records it with ``--record``."""
@@ -289,6 +321,8 @@ class Analyzer:
         """Single poses of one robot, received in a row, through its pipeline at once
         (``RobotPipeline.push_poses``). Each output carries the send time and log time of the pose
         that completed it."""
+        if robot in self._ends:  # the end of its run before its next run
+            self.annotate(robot)
         try:
             p = self._pipeline(robot)
             if len(poses) == 1:
@@ -427,8 +461,6 @@ class Analyzer:
         waiting = self._later.get(robot)
         if waiting and waiting.pop(sample, None) is not None:  # made at once (a run's end)
             self._n_later -= 1
-            if not waiting:
-                del self._later[robot]
         if robot in self.resumed:
             a.resumed = True
             if a.final:
@@ -456,7 +488,8 @@ class Analyzer:
         stream = record.STREAM
         self.outputs[stream] = self.outputs.get(stream, 0) + 1
         if self.emit is not None:
-            self.emit(robot, stream, rec.dumps(record.to_json()), log_time, self._attachment)
+            att = self._attachment  # the message's own: outputs carry its send time, not the sequence
+            self.emit(robot, stream, rec.dumps(record.to_json()), log_time, att[:8] if att and len(att) >= 8 else None)
 
     def _log(self, robot: str, t_ns: int, text: str, level: str, log_time: int) -> None:
         self._out(robot, rec.Log(t_ns, text, level), log_time)
@@ -477,9 +510,9 @@ class Analyzer:
         the annotations that were already waiting at the last tick (``defer_annotations``: the
         intake makes them when idle; this bounds how long they wait when it never is)."""
         now = time.monotonic() if now is None else now
-        for robot in [r for r in self._stale if r in self._later]:  # waited since the last tick: now
+        for robot in [r for r in self._stale if r in self._later or r in self._ends]:  # waited since the last tick
             self.annotate(robot)
-        self._stale = set(self._later)
+        self._stale = self._later.keys() | self._ends.keys()
         if now - self._last_sweep >= 5.0:
             self._last_sweep = now
             self._sweep(now)
@@ -577,6 +610,22 @@ class Analyzer:
         if summarise:
             out["summarised"] = True
         return out
+
+
+def _reads_wrench(kind_model) -> bool:
+    """Whether a kind model's columns include the wrench ones (then the live path pushes every
+    wrench; otherwise, without a Rerun view, a wrench is only checked and counted)."""
+    if kind_model is None:
+        return False
+    cols = getattr(kind_model.estimator, "columns", None)
+    names = kind_feature_names(True)
+    return cols is None or any(0 <= c < len(names) and names[c].startswith("wrench") for c in cols)
+
+
+def _parser(cls: type) -> Callable[[bytes], Any]:
+    """A record type's parser of raw payloads (``from_bytes`` where it has one); DecodeError when bad."""
+    fast = getattr(cls, "from_bytes", None)
+    return fast if fast is not None else lambda data: cls.from_json(rec.loads(data))
 
 
 def shard_of(robot: str, n: int) -> int:

@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import msgspec
 import numpy as np
 import orjson
 
@@ -200,6 +201,48 @@ def _schema(title: str, description: str, properties: dict, required: list[str])
     }
 
 
+# -- typed wire decoding (the well-formed case of the hot streams) ------------------------------
+class _Stamp(msgspec.Struct, gc=False):
+    sec: int
+    nsec: int
+
+
+class _Vec3(msgspec.Struct, gc=False):
+    x: float
+    y: float
+    z: float
+
+
+class _Quat(msgspec.Struct, gc=False):
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+class _PoseBody(msgspec.Struct, gc=False):
+    position: _Vec3
+    orientation: _Quat
+
+
+class _PoseMsg(msgspec.Struct, gc=False):
+    timestamp: _Stamp
+    pose: _PoseBody
+    frame_id: str = ""
+
+
+class _WrenchMsg(msgspec.Struct, gc=False):
+    timestamp: _Stamp
+    force: _Vec3
+    torque: _Vec3
+
+
+_DECODE_POSE = msgspec.json.Decoder(_PoseMsg).decode
+_DECODE_WRENCH = msgspec.json.Decoder(_WrenchMsg).decode
+_WIRE_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
+_MAX_SEC = 9_000_000_000  # the typed path's bound; later seconds take the full check (int64 ns)
+
+
 # -- records -----------------------------------------------------------------------------------
 @dataclass(slots=True)
 class Pose:
@@ -259,6 +302,21 @@ class Pose:
         if type(frame) is not str:
             raise DecodeError("frame_id must be a string")
         return cls(t, xyz, quat, frame)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Pose:
+        """``from_json(loads(data))`` (the same record, the same DecodeError), ~2x faster for a
+        well-formed message: typed decoding (msgspec) without the intermediate dicts; anything
+        unusual (NaN tokens, ints beyond 64 bits, a missing orientation) takes ``from_json``."""
+        try:
+            m = _DECODE_POSE(data)
+        except _WIRE_ERRORS:
+            return cls.from_json(loads(data))
+        ts, p, q = m.timestamp, m.pose.position, m.pose.orientation
+        sec, nsec = ts.sec, ts.nsec
+        if not (0 <= sec < _MAX_SEC and 0 <= nsec < 1_000_000_000):
+            return cls.from_json(loads(data))
+        return cls(sec * 1_000_000_000 + nsec, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), m.frame_id)
 
 
 def _rows(v: Any, width: int, name: str, n: int) -> np.ndarray:
@@ -421,6 +479,20 @@ class Wrench:
         except (KeyError, TypeError):
             pass
         return cls(ns_from_stamp(d.get("timestamp")), _vec(d.get("force"), "force"), _vec(d.get("torque"), "torque"))  # type: ignore[arg-type]
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Wrench:
+        """``from_json(loads(data))`` (the same record, the same DecodeError), typed decoding for
+        a well-formed message (see ``Pose.from_bytes``)."""
+        try:
+            m = _DECODE_WRENCH(data)
+        except _WIRE_ERRORS:
+            return cls.from_json(loads(data))
+        ts, f, t = m.timestamp, m.force, m.torque
+        sec, nsec = ts.sec, ts.nsec
+        if not (0 <= sec < _MAX_SEC and 0 <= nsec < 1_000_000_000):
+            return cls.from_json(loads(data))
+        return cls(sec * 1_000_000_000 + nsec, (f.x, f.y, f.z), (t.x, t.y, t.z))
 
 
 @dataclass(slots=True)

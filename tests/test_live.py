@@ -1,5 +1,6 @@
 """The live path over real zenoh sessions on 127.0.0.1: replay, record, recover, analyze."""
 
+import collections
 import json
 import signal
 import time
@@ -16,6 +17,7 @@ from pagstream.recorders.zenoh_io import reliable_publisher, wait_matching, zeno
 from .conftest import RECORDINGS
 from .proc import finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
 
+ROBOTS_AGAIN = 8  # robots replayed again and again into one analyzer
 FOUR = [
     RECORDINGS / "20121127-HIROSA-S-02.mcap",
     RECORDINGS / "20160930-HIRO_ERROR-06.mcap",
@@ -265,12 +267,12 @@ def test_analyze_logs_to_rerun_on_the_same_timelines(tmp_path):
     assert rows(s, "/robots/hiro/behavior/score/approach").num_rows == g.symbol.size
 
 
-def _replayed(paths, faults: bool) -> list[tuple[str, bytes, None, bytes]]:
+def _replayed(paths, faults: bool, loops: int = 1) -> list[tuple[str, bytes, None, bytes]]:
     """What replay sends for ``paths`` (sequence-numbered attachments), with bad messages mixed in."""
     from pagstream.recorders.replay import fleet_plan, replay_schedule
     from pagstream.recorders.zenoh_io import pack_attachment
 
-    sched = replay_schedule(fleet_plan(paths), stagger=0.005)
+    sched = replay_schedule(fleet_plan(paths), stagger=0.005, loops=loops)
     seqs: dict[str, int] = {}
     msgs = []
     for i, (_, _, key, data) in enumerate(sched):
@@ -320,16 +322,17 @@ def test_a_drained_queue_gives_what_one_message_at_a_time_gives_faults_included(
 
 def test_annotations_made_later_are_the_ones_made_at_once():
     """``defer_annotations`` (the zenoh intake's mode): the grammar goes out first and the
-    annotations when the intake is idle, a run's end after them; whatever the bursts and however
-    often ``annotate_some`` and ``tick`` run, each stream carries what handling the messages one by one gives
-    (payloads, send times, order), and so do the counters."""
+    annotations when the intake is idle, a run's end (its outcome) waiting with them; whatever the
+    bursts and however often ``annotate_some`` and ``tick`` run, each stream carries what handling
+    the messages one by one gives (payloads, send times, order), and so do the counters, over two
+    runs of each robot (the second run's poses come while the first run's end may still wait)."""
     import random
 
     from pagstream.analyzers.live import Analyzer
     from pagstream.analyzers.model_files import load_models
 
     models = load_models()
-    msgs = _replayed([FOUR[0], FOUR[1], FOUR[3]], faults=True)
+    msgs = _replayed([FOUR[0], FOUR[1], FOUR[3]], faults=True, loops=2)
 
     def by_stream(outs: dict[str, list]) -> dict:
         split = {}
@@ -350,20 +353,57 @@ def test_annotations_made_later_are_the_ones_made_at_once():
     an.close()
     one, totals = by_stream(outs), an.totals()
     assert {s for _, s in one} == {"grammar", "annotation", "log-grammar", "log-annotation"}
+    assert totals["runs"] == 6 and "backwards" not in totals["faults"]
+    assert sum(b'"final":true' in d for (_, s), items in one.items() if s == "annotation" for d, _ in items) == 6
     for seed in range(3):
         rng = random.Random(seed)
         outs = {}
         an = analyzer(outs, True)
-        i, waited = 0, 0
+        i, waited, ends = 0, 0, 0
         while i < len(msgs):
             n = rng.choice((1, 7, 64, 512))
             an.handle_many([(k, d, 0, a) for k, d, _, a in msgs[i : i + n]])
             i += n
-            waited = max(waited, an._n_later)
+            waited, ends = max(waited, an._n_later), ends + len(an._ends)
             for _ in range(rng.choice((0, 0, 1, 3))):
                 an.annotate_some()
             if rng.random() < 0.05:  # the serving loop's tick makes what waited since the last one
                 an.tick()
         an.close()
-        assert waited > 0  # annotations did wait
+        assert waited > 0 and ends > 0  # annotations and runs' ends did wait
         assert by_stream(outs) == one and an.totals() == totals, seed
+
+
+def test_runs_replayed_again_into_one_analyzer_each_get_their_final_annotation():
+    """The bench's rounds, over real zenoh: the same robots replayed three times at full speed into
+    one analyzer (each replay's clocks start at 0 again), whose runs' ends wait with the
+    annotations (the zenoh intake's mode). Every round every robot's run ends with one final
+    annotation before the next round starts, so no pose of a later round is refused as backwards
+    and every run is counted."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    recs = sorted(RECORDINGS.glob("*.mcap"))[:ROBOTS_AGAIN]
+    an = start("analyze", "--listen", ep, "--idle", "600")
+    finals: list[str] = []
+    try:
+        wait_line(an, "analyzing")
+        with zenoh.open(zenoh_config(connect=[ep])) as s:
+            sub = s.declare_subscriber(
+                "pag/*/annotation",
+                lambda smp: finals.append(str(smp.key_expr)) if b'"final"' in smp.payload.to_bytes() else None,
+            )
+            time.sleep(0.5)
+            for round_ in range(1, 4):
+                rep = run("replay", *map(str, recs), "--rate", "0", "--expect", "1", "--connect", ep, "--json")
+                assert rep.returncode == 0, rep.stderr
+                deadline = time.monotonic() + 30
+                while len(finals) < ROBOTS_AGAIN * round_ and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                assert len(finals) == ROBOTS_AGAIN * round_, f"round {round_}: {len(finals)} final annotations"
+            sub.undeclare()
+    finally:
+        code, out, err = finish(an)
+    assert code == 0, err
+    assert collections.Counter(finals) == {f"pag/robot-{i}/annotation": 3 for i in range(ROBOTS_AGAIN)}
+    totals = last_json(out)["stats"]["totals"]
+    assert totals["runs"] == 3 * ROBOTS_AGAIN and totals["lost"] == 0 and totals["faults"] == {}, totals

@@ -102,3 +102,52 @@ def test_robot_names_follow_one_rule_everywhere():
 def test_a_batch_is_its_poses():
     b = EXAMPLES["poses"]
     assert [p.t_ns for p in b.poses()] == [1, 2, 3] and np.array_equal(b.quat, np.tile([0, 0, 0, 1.0], (3, 1)))
+
+
+@pytest.mark.parametrize("cls", [rec.Pose, rec.Wrench])
+def test_the_typed_parser_gives_what_the_dict_parser_gives(cls):
+    """``from_bytes`` (the live path's typed decoding) returns the record, or raises the error,
+    that ``from_json(loads(...))`` gives, for well-formed and mangled payloads alike: wrong types,
+    missing fields, out-of-range and beyond-int64 stamps, NaN tokens, ints for floats, garbage."""
+    import random
+
+    def outcome(parse, data: bytes):
+        try:
+            return "ok", parse(data)
+        except DecodeError as err:
+            return "error", str(err)
+
+    example = EXAMPLES[cls.STREAM].to_json()
+    paths = [p for p in _leaf_paths(example) if p[0] != "frame_id" or cls is rec.Pose]
+    values = [0, 1, -1, 1.5, True, None, "a", 10**20, 2**63, 9_000_000_000, 8_999_999_999, 999_999_999, 10**9, [], {}]
+    rng = random.Random(0)
+    n_ok = 0
+    for _ in range(3000):
+        d = json.loads(json.dumps(example))
+        for _ in range(rng.randint(0, 2)):
+            *head, last = rng.choice(paths)
+            node = d
+            for k in head:
+                node = node.get(k) if isinstance(node, dict) else None
+            if isinstance(node, dict):
+                if rng.random() < 0.2:
+                    node.pop(last, None)
+                else:
+                    node[last] = json.loads(json.dumps(rng.choice(values)))
+        data = json.dumps(d).encode()
+        if rng.random() < 0.05:
+            data = data.replace(b"0.1", b"NaN", 1)
+        if rng.random() < 0.02:
+            data = data[: len(data) // 2]
+        got = outcome(cls.from_bytes, data)
+        assert got == outcome(lambda b: cls.from_json(rec.loads(b)), data), data
+        n_ok += got[0] == "ok"
+    assert 100 < n_ok < 2900  # both accepted and refused payloads were compared
+
+
+def _leaf_paths(d: dict, prefix: tuple = ()) -> list[tuple]:
+    out = [prefix + (k,) for k in d]
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out += _leaf_paths(v, prefix + (k,))
+    return out
