@@ -472,14 +472,15 @@ class _OutputWatch:
 class _LiveAnalyzer:
     """One ``pagstream analyze`` process for every round, and the watch of its outputs."""
 
-    def __init__(self):
+    def __init__(self, models: list[str] | None = None):
         import subprocess
         import sys
         import threading
 
         self.endpoint = _free_endpoint()
+        chosen = ["--model", *models] if models else []
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "pagstream", "analyze", "--listen", self.endpoint, "--idle", "600"],
+            [sys.executable, "-m", "pagstream", "analyze", "--listen", self.endpoint, "--idle", "600", *chosen],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -544,14 +545,18 @@ def _spread(values: list[float]) -> dict[str, float]:
     return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
 
 
-def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) -> dict[str, Any]:
+def bench_live(
+    paths: list, robots: int = 20, batch: int = 10, rounds: int = 5, models: list[str] | None = None
+) -> dict[str, Any]:
     """The live path on 127.0.0.1, ``rounds`` times, in one analyzer process and one raw receiver:
     ``robots`` robots replayed at rate 0 with one pose per message (and, once, ``batch`` poses per
     message), each round right after the same replay into the raw receiver, so every round gives a
     ratio under the same load; then latency with the fleet paced to 20,000 poses/s (the longest
     recording on every robot, so every robot streams for the whole measurement), against the raw
     receiver's publish-to-receive latency at the same pace. Also the analyzer's resident memory
-    once it is ready (models and kernels loaded), before its first pose."""
+    once it is ready (models and kernels loaded), before its first pose. ``models``: the
+    analyzer's ``--model`` files (default: the bundled ones), e.g. without the kind model to see
+    the rest of the live path on its own."""
     import os
 
     from pagstream.recorders.replay import fleet_plan
@@ -563,10 +568,11 @@ def bench_live(paths: list, robots: int = 20, batch: int = 10, rounds: int = 5) 
     ts = poses_of[longest]
     rate = 20_000 / (robots * len(ts) / ((ts[-1] - ts[0]) / 1e9))
     res: dict[str, Any] = {"live_robots": robots, "live_poses": n_poses, "live_batch": batch, "live_rounds": rounds,
-                           "paced_rate": rate, "paced_target_poses_per_s": 20_000.0, "load_avg_1min": []}  # fmt: skip
+                           "paced_rate": rate, "paced_target_poses_per_s": 20_000.0, "load_avg_1min": [],
+                           "live_models": [os.path.basename(m) for m in models] if models else "bundled"}  # fmt: skip
     raw, an = _RawSink(), None
     try:
-        an = _LiveAnalyzer()
+        an = _LiveAnalyzer(models)
         res["analyzer_rss_mb_ready"], res["raw_receiver_rss_mb"] = an.rss_mb, raw.rss_mb
         plan = [("live", fleet, 0.0, 1)] * rounds + [("batched", fleet, 0.0, batch)]
         plan += [("paced", [longest] * robots, rate, 1)] * rounds
@@ -664,7 +670,8 @@ def format_live(res: dict[str, Any]) -> str:
     load = res["load_avg_1min"]
     lines = [
         f"  live path, {res['live_robots']} robots, one analyzer process for every round; median [min-max] over"
-        f" {res['live_rounds']} rounds; load average {min(load):.1f}-{max(load):.1f} on {os.cpu_count()} cores",
+        f" {res['live_rounds']} rounds; load average {min(load):.1f}-{max(load):.1f} on {os.cpu_count()} cores;"
+        f" models {res.get('live_models', 'bundled')}",
         f"  analyzer RSS before the first pose (models and kernels loaded): {res['analyzer_rss_mb_ready']:.0f} MB"
         f" = {res['analyzer_rss_mb_ready'] / res['raw_receiver_rss_mb']:.2f} x a raw zenoh receiver"
         f" ({res['raw_receiver_rss_mb']:.0f} MB)",

@@ -682,7 +682,11 @@ def bench(a: argparse.Namespace) -> int:
         "rolling classifier": lambda: b.bench_rolling(runs, quick=a.quick),
         "training": lambda: b.bench_training(runs, quick=a.quick),
         "live path over zenoh": lambda: b.bench_live(
-            _paths(a.recordings or [str(BUNDLED)]), robots=a.robots, batch=a.batch, rounds=2 if a.quick else 5
+            _paths(a.recordings or [str(BUNDLED)]),
+            robots=a.robots,
+            batch=a.batch,
+            rounds=2 if a.quick else 5,
+            models=a.live_model,
         ),
         "memory": lambda: b.bench_memory(max(runs, key=lambda r: r.t.size), total=total, first=total // 10),
     }
@@ -727,6 +731,13 @@ def _bench_parser(sub, name: str, summary: str) -> None:
     p.add_argument("--robots", type=int, default=20, help="robots for --live (default: 20)")
     p.add_argument(
         "--batch", type=int, default=10, metavar="N", help="poses per message for the batched --live and --fleet runs"
+    )
+    p.add_argument(
+        "--live-model",
+        nargs="+",
+        metavar="MODEL",
+        help="the --live analyzer's model files (default: the bundled ones; e.g. behavior and outcome only, to "
+        "measure the live path without the kind model)",
     )
     p.add_argument("--memory", action="store_true", help="also resident memory after 100k vs 1M poses")
     p.add_argument(
