@@ -52,6 +52,8 @@ QUEUE = 4096
 """Samples zenoh may queue for the analyzer; when full, zenoh's receive thread waits (back-pressure, no loss)."""
 BURST = 512
 """Most samples handed to ``Analyzer.handle_many`` at once (bounds the latency one burst adds)."""
+GATHER_S = 0.0005
+"""Seconds the intake waits for more samples when a wake-up finds only a few (``zenoh_io.drain``)."""
 MAX_LATER = 128
 """Most symbols whose annotations may wait (``defer_annotations``) before ``handle_many`` makes them."""
 _SEQ = struct.Struct("<qQQ")  # replay's attachment: send time ns, sequence number, sender id
@@ -917,7 +919,8 @@ def _subscribe(a, session, an: Analyzer, lock, take):
                 return an.annotate_some()
 
         worker = threading.Thread(
-            target=drain, args=(subs[0].handler, _taker(an, lock, take), BURST, idle), name="pagstream-intake",
+            target=drain, args=(subs[0].handler, _taker(an, lock, take), BURST, idle, GATHER_S),
+            name="pagstream-intake",
             daemon=True,
         )  # fmt: skip
         worker.start()

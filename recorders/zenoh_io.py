@@ -174,6 +174,7 @@ def drain(
     take: Callable[[list[zenoh.Sample]], None],
     burst: int = 512,
     idle: Callable[[], bool] | None = None,
+    gather: float = 0.0,
 ) -> None:
     """The receive loop of one thread over a subscriber's ``FifoChannel``: wait for a sample (the
     GIL is released while waiting), take what else is already queued, up to ``burst``, and give
@@ -185,8 +186,15 @@ def drain(
 
     ``idle`` is work that may wait for the samples (a live analyzer's annotations): called once
     after each burst and, while it says more is left (True), again whenever nothing is queued,
-    one piece at a time, so a sample waits for one piece at most."""
+    one piece at a time, so a sample waits for one piece at most.
+
+    ``gather`` (s): when a wake-up finds fewer than ``burst // 16`` samples, sleep that long once
+    and take what came meanwhile too. At a steady trickle (robots paced at their rate) a wake-up
+    per sample costs more than the sample (a futex wake on zenoh's side, a wake-up and the GIL on
+    ours); gathering pays it once per ~``gather`` of samples, and adds at most ``gather`` to their
+    latency."""
     recv, try_recv = handler.recv, handler.try_recv
+    few = max(burst // 16, 1) if gather > 0 else 0
     more = False
     while True:
         try:
@@ -195,15 +203,23 @@ def drain(
                 more = idle()
                 continue
             got = [s]
-            while len(got) < burst:
-                s = try_recv()
-                if s is None:
-                    break
-                got.append(s)
+            _take_queued(try_recv, got, burst)
+            if len(got) < few:
+                time.sleep(gather)
+                _take_queued(try_recv, got, burst)
         except zenoh.ZError:  # undeclared, and everything queued was taken
             return
         take(got)
         more = idle is not None and idle()
+
+
+def _take_queued(try_recv, got: list, burst: int) -> None:
+    """Append what the FIFO holds now to ``got``, up to ``burst`` samples in all."""
+    while len(got) < burst:
+        s = try_recv()
+        if s is None:
+            return
+        got.append(s)
 
 
 class Publishers:

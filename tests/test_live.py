@@ -407,3 +407,38 @@ def test_runs_replayed_again_into_one_analyzer_each_get_their_final_annotation()
     assert collections.Counter(finals) == {f"pag/robot-{i}/annotation": 3 for i in range(ROBOTS_AGAIN)}
     totals = last_json(out)["stats"]["totals"]
     assert totals["runs"] == 3 * ROBOTS_AGAIN and totals["lost"] == 0 and totals["faults"] == {}, totals
+
+
+def test_the_intake_gathers_a_trickle_into_bursts_and_loses_nothing():
+    """``zenoh_io.drain`` with ``gather``: samples that trickle in (one every 0.2 ms, robots paced at
+    their rate) are taken in bursts of several, every one of them in order, and the loop ends once
+    the subscriber is undeclared."""
+    import threading
+
+    from pagstream.recorders.zenoh_io import drain
+
+    port = free_port()
+    got: list[list[int]] = []
+    with (
+        zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])) as rx,
+        zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])) as tx,
+    ):
+        sub = rx.declare_subscriber("pag/t/pose", zenoh.handlers.FifoChannel(4096))
+        worker = threading.Thread(
+            target=drain,
+            args=(sub.handler, lambda ss: got.append([int(s.payload.to_bytes()) for s in ss]), 512, None, 0.002),
+        )
+        worker.start()
+        pub = reliable_publisher(tx, "pag/t/pose")
+        assert wait_matching([pub], 10.0)
+        for i in range(1000):
+            pub.put(str(i).encode())
+            time.sleep(0.0002)
+        deadline = time.monotonic() + 10
+        while sum(map(len, got)) < 1000 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sub.undeclare()
+        worker.join(10.0)
+    assert not worker.is_alive()
+    assert [i for burst in got for i in burst] == list(range(1000))
+    assert len(got) < 500  # gathered: far fewer bursts than samples
