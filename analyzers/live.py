@@ -32,7 +32,7 @@ from typing import Any
 from pagstream import records as rec
 from pagstream.dcc import dcc_names, p_from_size
 from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
-from pagstream.errors import DecodeError, UsageError
+from pagstream.errors import DecodeError, InputError, UsageError
 from pagstream.kind import KindTracker
 from pagstream.kind import feature_names as kind_feature_names
 from pagstream.pipeline import Event, Fault, RobotPipeline
@@ -791,6 +791,11 @@ def _serve_mcap(a, an: Analyzer, stop) -> None:
     from pagstream.recorders.sources import recording_paths
 
     paths = recording_paths(a.mcap)
+    if an.models:  # the same fit check as review and evaluate: a warning per mismatch, --strict refuses
+        from .model_files import check_fit
+        from .offline import read_recordings
+
+        check_fit(an.models, [run for _, run in read_recordings(paths, RosOptions.from_args(a))], strict=a.strict)
     status(f"analyzing {len(paths)} recording(s)")
     inputs = mcap_inputs(paths, a.robot, RosOptions.from_args(a))
     while not stop.is_set():
@@ -798,6 +803,8 @@ def _serve_mcap(a, an: Analyzer, stop) -> None:
         if not chunk:
             break
         an.handle_many(chunk)
+    if not stop.is_set() and not an.totals().get("poses"):
+        raise InputError(f"{', '.join(map(str, paths))}: no /pag/<robot>/pose messages (nor ROS poses)")
 
 
 def _acknowledger(an: Analyzer, received_key: str):

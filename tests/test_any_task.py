@@ -179,3 +179,21 @@ def test_a_base_other_than_the_models_is_refused_and_another_step_is_said(two):
     r = run("evaluate", rec, "--model", str(two / "m"), "--step", "0.5")
     assert r.returncode == 0 and "--step 0.5 m instead of the models' own" in r.stderr, r.stderr
     assert "encoding: 1 runs, step 500 mm" in r.stdout
+
+
+def test_analyze_checks_the_models_fit_and_strict_refuses_and_a_file_without_poses_is_an_error(tmp_path):
+    from pagstream import records as rec
+    from pagstream.recorders.mcap_io import McapRecordWriter
+
+    write_task(pick_and_place(1, 4), tmp_path / "runs")
+    rec_path = str(next((tmp_path / "runs").glob("*.mcap")))
+    r = run("analyze", "--mcap", rec_path, "--model")
+    assert r.returncode == 0 and "the behavior model does not fit these recordings" in r.stderr, r.stderr
+    r = run("analyze", "--mcap", rec_path, "--model", "--strict")
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("pagstream: error:")]
+    assert r.returncode == 2 and len(err) == 1 and "(--strict)" in err[0], r.stderr
+    empty = tmp_path / "no-poses.mcap"
+    with McapRecordWriter(empty) as w:
+        w.write_key(rec.key("arm", "transition"), rec.dumps(rec.Transition(5, "reach").to_json()), 5)
+    r = run("analyze", "--mcap", str(empty))  # no models: the check is the one after reading
+    assert r.returncode == 2 and "no-poses.mcap: no /pag/<robot>/pose messages" in r.stderr, r.stderr
