@@ -391,10 +391,10 @@ class BehaviorTracker(_LinearCache):
         symbols in the middle of a behavior from jumping the filter through the cycle.
     """
 
-    FEATURE_SETS = ("local", "full")  # what ``auto`` chooses from, the first on ties
+    FEATURE_SETS = ("local", "full", "compact")  # what ``auto`` chooses from, the first on ties
     POWERS = (0.5, 1.0)  # the emission powers ``auto`` chooses from
     HOLD = 0.01  # the published behavior leaves the learned transitions only when they hold less than this
-    WINDOWS = (12, 8)  # the windows (symbols) ``auto`` chooses from, the first on ties
+    WINDOWS = (12, 8, 4)  # the windows (symbols) ``auto`` chooses from, the first on ties
     LAYOUT = 2  # version of the WindowFeatures columns; a model with another layout must be retrained
 
     def __init__(
