@@ -70,22 +70,37 @@ def choose_max_speed(runs: Sequence[Run]) -> float:
     return max(DEFAULT_MAX_SPEED, 10.0 * v)
 
 
+PATH_INTERVAL_S = 0.05
+"""Segment paths for the step are measured between samples at least this far apart (seconds), so
+sensor noise, which adds path in proportion to the sample rate, does not choose the step (the same
+motion at 30 and 700 Hz chose 2 and 20 mm when every sample counted)."""
+
+
+def _coarse_steps(t: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(displacement m, interval s, first sample index) between samples ``PATH_INTERVAL_S`` apart
+    (every sample when they are sparser); ``t`` int ns, increasing."""
+    marks = np.arange(t[0], t[-1], int(PATH_INTERVAL_S * 1e9), dtype=np.int64)
+    idx = np.unique(np.r_[np.searchsorted(t, marks), t.size - 1])
+    return np.linalg.norm(np.diff(xyz[idx], axis=0), axis=1), np.diff(t[idx]) / 1e9, idx[:-1]
+
+
 def _segment_paths(runs: Sequence[Run], max_speed: float) -> list[float]:
     """Path length (m) of every behavior segment (every run, when runs have no transitions),
-    jumps beyond ``max_speed`` left out."""
+    measured between samples ``PATH_INTERVAL_S`` apart, jumps beyond ``max_speed`` left out."""
     out = []
     for r in runs:
-        d, dt = _steps(r)
-        if not d.size:
+        ok = np.isfinite(r.xyz).all(axis=1)
+        t, xyz = r.t[ok], r.xyz[ok]
+        keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)
+        t, xyz = t[keep], xyz[keep]
+        if t.size < 2:
             continue
+        d, dt, first = _coarse_steps(t, xyz)
         d = np.where(d > max_speed * dt, 0.0, d)
         if not r.transitions:
             out.append(float(d.sum()))
             continue
-        ok = np.isfinite(r.xyz).all(axis=1)
-        t = r.t[ok]
-        t = t[np.concatenate([[True], np.diff(t) > 0])]
-        labels = behavior_at(t[1:], r.transitions)
+        labels = behavior_at(t[first], r.transitions)
         starts = np.flatnonzero(np.concatenate([[True], labels[1:] != labels[:-1]]))
         for a, b in zip(starts, [*starts[1:], labels.size], strict=True):
             if labels[a]:

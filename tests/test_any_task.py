@@ -197,3 +197,19 @@ def test_analyze_checks_the_models_fit_and_strict_refuses_and_a_file_without_pos
         w.write_key(rec.key("arm", "transition"), rec.dumps(rec.Transition(5, "reach").to_json()), 5)
     r = run("analyze", "--mcap", str(empty))  # no models: the check is the one after reading
     assert r.returncode == 2 and "no-poses.mcap: no /pag/<robot>/pose messages" in r.stderr, r.stderr
+
+
+def test_the_unit_step_follows_the_motion_not_the_sample_rate_times_the_noise():
+    from pagstream.run import Run
+    from pagstream.task import choose_step
+
+    def runs(hz: float) -> list[Run]:
+        rng = np.random.default_rng(1)
+        t = np.arange(0, 8.0, 1 / hz)
+        s = 0.5 - 0.5 * np.cos(np.pi * t / 8.0)  # one slow sweep of 60 mm and a 12 mm circle
+        xyz = np.c_[0.06 * s + 0.012 * np.cos(6 * s), 0.012 * np.sin(6 * s), 0.0 * s]
+        xyz += rng.normal(0, 0.0002, xyz.shape)  # 0.2 mm of sensor noise per sample
+        trans = [(0, "sweep"), (int(4e9), "finish")]
+        return [Run("arm", f"r{i}", (t * 1e9).astype(np.int64) + i, xyz, transitions=trans) for i in range(3)]
+
+    assert choose_step(runs(30)) == choose_step(runs(700)) == 0.002
