@@ -211,16 +211,20 @@ def read_trial(
 
 
 def find_trials(paths: list[str | os.PathLike]) -> list[Path]:
-    """Trial folders under each path: a folder with .dat files is a trial, else its subfolders are searched."""
+    """Trial folders under each path (absolute: a trial's set and outcome come from its parent
+    folder's name, and ``.`` has none), each once: a folder with .dat files is a trial, else its
+    subfolders are searched."""
     out: list[Path] = []
-    for p in map(Path, paths):
+    for p in (Path(p).resolve() for p in paths):
+        if p in out:
+            continue
         if not p.is_dir():
             out.append(p)  # reported as missing by read_trial
             continue
         if any(p.glob("R_*.dat")) or not any(c.is_dir() for c in p.iterdir()):
             out.append(p)
             continue
-        out.extend(find_trials(sorted(c for c in p.iterdir() if c.is_dir())))
+        out.extend(t for t in find_trials(sorted(c for c in p.iterdir() if c.is_dir())) if t not in out)
     return out
 
 

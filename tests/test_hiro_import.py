@@ -117,3 +117,14 @@ def test_quaternions_are_unit():
     rng = np.random.default_rng(0)
     q = quaternion_from_rpy(*rng.uniform(-np.pi, np.pi, (3, 100)))
     assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+
+
+def test_a_relative_or_repeated_trial_path_imports_once_with_its_set(tmp_path, monkeypatch):
+    src = tmp_path / "real_failure" / REAL_FAIL.name
+    shutil.copytree(REAL_FAIL, src)
+    monkeypatch.chdir(src)  # "." has no set name of its own: the resolved path has
+    assert main(["import", "hiro", ".", str(src), str(src) + "/", "-o", str(tmp_path / "out"), "-q"]) == 0
+    files = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert files == [f"{REAL_FAIL.name}.mcap"]
+    run = read_run(tmp_path / "out" / files[0])
+    assert (run.source, run.outcome, run.run_id) == ("real_failure", "failure", REAL_FAIL.name)
