@@ -538,7 +538,13 @@ def analyze(a: argparse.Namespace) -> int:
         session_defaults(a)
     models = _models(a.model if a.model is not None else [])
     status(f"loaded the {', '.join(sorted(models or {}))} models in {time.monotonic() - t0:.1f} s; starting")
-    return serve(a, models, options.encoding(a, models))
+    if not a.rerun:
+        return serve(a, models, options.encoding(a, models))
+    from .rerun_sink import RerunTarget
+
+    with _rrd_files([RerunTarget.parse(s) for s in a.rerun]) as hidden:  # an .rrd appears only whole
+        a.rerun = [f"{t.kind}:{t.arg}" if t.arg else t.kind for t in hidden]
+        return serve(a, models, options.encoding(a, models))
 
 
 def _placement(p: argparse.ArgumentParser) -> None:
