@@ -79,8 +79,9 @@ motion at 30 and 700 Hz chose 2 and 20 mm when every sample counted)."""
 def _coarse_steps(t: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(displacement m, interval s, first sample index) between samples ``PATH_INTERVAL_S`` apart
     (every sample when they are sparser); ``t`` int ns, increasing."""
-    marks = np.arange(t[0], t[-1], int(PATH_INTERVAL_S * 1e9), dtype=np.int64)
-    idx = np.unique(np.r_[np.searchsorted(t, marks), t.size - 1])
+    since = t.astype(np.uint64) - np.uint64(t[0])  # exact (mod 2**64) for any int64 span; no overflow
+    bucket = since // np.uint64(int(PATH_INTERVAL_S * 1e9))
+    idx = np.unique(np.r_[np.flatnonzero(np.r_[True, bucket[1:] > bucket[:-1]]), t.size - 1])
     return np.linalg.norm(np.diff(xyz[idx], axis=0), axis=1), np.diff(t[idx]) / 1e9, idx[:-1]
 
 

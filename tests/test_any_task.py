@@ -213,3 +213,12 @@ def test_the_unit_step_follows_the_motion_not_the_sample_rate_times_the_noise():
         return [Run("arm", f"r{i}", (t * 1e9).astype(np.int64) + i, xyz, transitions=trans) for i in range(3)]
 
     assert choose_step(runs(30)) == choose_step(runs(700)) == 0.002
+
+
+def test_a_clock_that_jumps_across_the_int64_range_still_chooses_a_step():
+    from pagstream.run import Run
+    from pagstream.task import choose_step
+
+    t = np.array([-9 * 10**18, 0, 10**9, 9 * 10**18], dtype=np.int64)  # ~570 years between samples
+    xyz = np.array([[0, 0, 0], [0, 0, 0], [0.01, 0, 0], [0.02, 0, 0.0]])
+    assert choose_step([Run("arm", "r", t, xyz, transitions=[(0, "reach")])]) > 0  # was a 1.3 TiB arange
