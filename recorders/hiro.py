@@ -216,16 +216,14 @@ def find_trials(paths: list[str | os.PathLike]) -> list[Path]:
     subfolders are searched."""
     out: list[Path] = []
     for p in (Path(p).resolve() for p in paths):
-        if p in out:
-            continue
         if not p.is_dir():
             out.append(p)  # reported as missing by read_trial
             continue
         if any(p.glob("R_*.dat")) or not any(c.is_dir() for c in p.iterdir()):
             out.append(p)
             continue
-        out.extend(t for t in find_trials(sorted(c for c in p.iterdir() if c.is_dir())) if t not in out)
-    return out
+        out.extend(find_trials(sorted(c for c in p.iterdir() if c.is_dir())))
+    return list(dict.fromkeys(out))
 
 
 @dataclass
