@@ -176,7 +176,8 @@ def review(a: argparse.Namespace) -> int:
     from .evaluate import encoding_summary, format_encoding_summary
 
     faults = [{k: v for k, v in e.stats.items() if k not in ("samples", "accepted")} for e in rep.runs]
-    print(format_encoding_summary(encoding_summary(faults, enc.step, enc.max_speed)))
+    symbols = [e.grammar.symbol.size for e in rep.runs]
+    print(format_encoding_summary(encoding_summary(faults, enc.step, enc.max_speed, symbols)))
     counted = {k: v for k, v in rep.warnings.items() if not (rep.viewer_error and k == "flush")}  # flush: below
     if counted:
         said = ", ".join(f"{k} {v}" for k, v in sorted(counted.items()))
@@ -443,7 +444,9 @@ def evaluate(a: argparse.Namespace) -> int:
             out["online_cv"] = ev.cross_validated_online(
                 runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, max_speed=enc.max_speed, folds=a.cv
             )
-            out["encoding"] = ev.encoding_summary([lr.faults for lr in runs], enc.step, enc.max_speed)
+            out["encoding"] = ev.encoding_summary(
+                [lr.faults for lr in runs], enc.step, enc.max_speed, [lr.grammar.symbol.size for lr in runs]
+            )
             if not a.json:
                 print(ev.format_encoding_summary(out["encoding"]))
                 print(ev.format_online(out["online_cv"]))
@@ -454,7 +457,9 @@ def evaluate(a: argparse.Namespace) -> int:
             enc = options.encoding(a, models)
             runs = ev.load_labelled(paths, *enc)
             check_fit(models, [lr.run for lr in runs], strict=a.strict)
-            out["encoding"] = ev.encoding_summary([lr.faults for lr in runs], enc.step, enc.max_speed)
+            out["encoding"] = ev.encoding_summary(
+                [lr.faults for lr in runs], enc.step, enc.max_speed, [lr.grammar.symbol.size for lr in runs]
+            )
             if not a.json:
                 print(ev.format_encoding_summary(out["encoding"]))
             if a.model is not None:

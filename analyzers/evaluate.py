@@ -86,10 +86,13 @@ ENCODING_FAULTS = ("jumps", "backwards", "nonfinite", "out_of_range")
 """The encoder's counters that are faults: samples bridged (``jumps``) or refused (the others)."""
 
 
-def encoding_summary(faults: Sequence[dict[str, int]], step: float, max_speed: float | None) -> dict[str, Any]:
-    """What the encoding did to some runs, for a report: the step (m), the jump speed (m/s), and per
+def encoding_summary(
+    faults: Sequence[dict[str, int]], step: float, max_speed: float | None, symbols: Sequence[int] = ()
+) -> dict[str, Any]:
+    """What the encoding did to some runs, for a report: the step (m), the jump speed (m/s), per
     fault (one dict of counts per run: ``jumps`` bridged, any other kind refused) the samples and
-    the runs it hit (a bridged jump is a change of reference, not motion)."""
+    the runs it hit (a bridged jump is a change of reference, not motion), and how many runs gave no
+    symbol (``symbols``: each run's count; a step longer than a run's path says nothing about it)."""
     out: dict[str, dict[str, int]] = {"jumps": {"samples": 0, "runs": 0}}
     for run in faults:
         for k, v in run.items():
@@ -98,7 +101,8 @@ def encoding_summary(faults: Sequence[dict[str, int]], step: float, max_speed: f
                 f["samples"] += int(v)
                 f["runs"] += 1
     speed = DEFAULT_MAX_SPEED if max_speed is None else max_speed
-    return {"runs": len(faults), "step_m": step, "max_speed_m_s": speed, "faults": out}
+    silent = sum(1 for n in symbols if n == 0)
+    return {"runs": len(faults), "step_m": step, "max_speed_m_s": speed, "faults": out, "runs_without_symbols": silent}
 
 
 def format_encoding_summary(summary: dict[str, Any]) -> str:
@@ -110,7 +114,11 @@ def format_encoding_summary(summary: dict[str, Any]) -> str:
             what = "sample(s) bridged as jumps" if k == "jumps" else f"sample(s) refused ({k.replace('_', ' ')})"
             said.append(f"{f['samples']} {what} in {f['runs']} run(s)")
     head = f"encoding: {summary['runs']} runs, {step_text}, jumps above {summary['max_speed_m_s']:g} m/s"
-    return f"{head}: {'; '.join(said) if said else 'no sample bridged or refused'}"
+    line = f"{head}: {'; '.join(said) if said else 'no sample bridged or refused'}"
+    silent = summary.get("runs_without_symbols", 0)
+    if silent:
+        line += f"; {silent} run(s) gave no symbol (is the unit step longer than their motion?)"
+    return line
 
 
 def load_labelled(

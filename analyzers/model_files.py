@@ -37,6 +37,7 @@ import skops
 
 import pagstream
 from pagstream.dcc import BASE_SIZES
+from pagstream.encoders import STEP_RANGE
 from pagstream.errors import ModelError
 from pagstream.recorders.outputs import replacing
 from pagstream.recordings import MODELS
@@ -282,7 +283,11 @@ _META_FIELDS: dict[str, tuple[bool, Any, str]] = {  # field: (required, check, w
     "task": (True, lambda v: isinstance(v, str) and v in _FEATURES, f"one of {', '.join(_FEATURES)}"),
     "encoder": (True, lambda v: isinstance(v, str) and v.lower() in ("aff", "ff"), "'AFF' or 'FF'"),
     "base": (True, lambda v: _is_int(v) and v in BASE_SIZES.values(), "7, 19 or 91"),
-    "step_m": (True, lambda v: _is_number(v) and v > 0, "a positive number of metres"),
+    "step_m": (
+        True,
+        lambda v: _is_number(v) and STEP_RANGE[0] <= v <= STEP_RANGE[1],
+        f"{STEP_RANGE[0]:g} to {STEP_RANGE[1]:g} m",
+    ),
     "classes": (True, lambda v: isinstance(v, list) and v and all(isinstance(c, str) for c in v), "a list of names"),
     "extras": (True, lambda v: isinstance(v, bool), "true or false"),
     "params": (False, lambda v: isinstance(v, dict), "an object"),
@@ -378,6 +383,7 @@ def load_model(path: str | os.PathLike) -> TaskModel:
     if hashlib.sha256(blob).hexdigest() != meta["estimators_sha256"]:
         raise ModelError(f"{name}: the estimators do not match the hash in meta.json (file modified); refusing to load")
     payload = _load_estimators(blob, name)
+    _check_classes(meta["classes"], payload, name)
     return TaskModel(
         task=meta["task"],
         encoder=meta["encoder"],
@@ -394,6 +400,19 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         robot_task=Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None,
         kind_settings=_kind_settings(meta.get("kind_settings"), name),
     )
+
+
+def _check_classes(classes: list[str], payload: dict[str, Any], name: str) -> None:
+    """ModelError unless ``meta.json``'s classes are the estimators' (meta.json is not under the hash:
+    names edited there would mislabel every prediction)."""
+    own = getattr(payload["estimator"], "classes_", None)
+    tracker = payload.get("tracker")
+    for what, names in (("estimator", own), ("tracker", getattr(tracker, "states_", None))):
+        if names is not None and sorted(map(str, names)) != sorted(classes):
+            raise ModelError(
+                f"{name}: meta.json classes {_show(classes)} are not the {what}'s {_show(list(map(str, names)))} "
+                "(file modified); refusing to load"
+            )
 
 
 def _kind_settings(d: Any, name: str):

@@ -109,6 +109,7 @@ from .errors import EncodingError
 __all__ = [
     "DEFAULT_STEP",
     "DEFAULT_MAX_JUMP",
+    "STEP_RANGE",
     "DEFAULT_MAX_JUMP_DISTANCE_ONLY",
     "DEFAULT_MAX_SPEED",
     "DEFAULT_TIME_UNIT",
@@ -156,6 +157,10 @@ is rejected (``out_of_range``). No end effector is 100 km from its frame's origi
 is a corrupt or hostile sample. Float64 spacing at 10^5 m is 1.5e-11 m (2**-36), far below any
 unit step, so differences of in-range samples, and the curve built from them, stay exact to well
 under a nanometre. An encoder refuses a bound whose float spacing exceeds a hundredth of its step."""
+
+STEP_RANGE = (DEFAULT_MAX_JUMP / 1e6, DEFAULT_MAX_COORDINATE)
+"""Unit steps (m) the commands and model files accept: at most 10^6 steps in the default jump bound of
+one sample, and none longer than the workspace bound (100 km)."""
 
 
 class Grammar(NamedTuple):
@@ -578,8 +583,8 @@ class _Encoder:
             raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
         if max_jump / step > 1e6:
             raise EncodingError(
-                f"max_jump / step = {max_jump / step:.3g}: more than 10^6 unit steps in one sample"
-                f" (max_jump = {max_jump:.3g} m; pass a smaller max_jump for so small a step)"
+                f"a unit step of {step:.3g} m is too small: a sample may move up to {max_jump:.3g} m (max_jump), "
+                f"more than 10^6 steps; use a step of at least {max_jump / 1e6:.3g} m"
             )
         if not (max_coordinate > 0 and math.isfinite(max_coordinate)):
             raise EncodingError(f"max_coordinate must be a positive number of metres, not {max_coordinate!r}")

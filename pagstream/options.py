@@ -9,7 +9,7 @@ import math
 import sys
 from typing import NamedTuple
 
-from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
+from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, STEP_RANGE
 from .errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -46,6 +46,14 @@ def _positive(text: str) -> float:
     return v
 
 
+def _step(text: str) -> float:
+    v = _positive(text)
+    lo, hi = STEP_RANGE
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"expected a unit step of {lo:g} to {hi:g} m, not {text!r}")
+    return v
+
+
 def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool = False) -> None:
     """``--encoder``, ``--base``, ``--step``, ``--max-speed``: the encoding. A model's own step and
     jump threshold are used unless ``--step``/``--max-speed`` are given; training chooses them
@@ -58,7 +66,7 @@ def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool =
         "--base", type=int, choices=[7, 19, 91], default=19, action=_Given, help="DCC alphabet size (default: 19)"
     )
     where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_STEP:g} = 1 mm"
-    p.add_argument("--step", type=_positive, metavar="M", help=f"unit step of arc length in metres (default: {where})")
+    p.add_argument("--step", type=_step, metavar="M", help=f"unit step of arc length in metres (default: {where})")
     where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_MAX_SPEED:g} m/s"
     p.add_argument(
         "--max-speed",

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .encoders import DEFAULT_MAX_SPEED
+from .encoders import DEFAULT_MAX_SPEED, STEP_RANGE
 from .errors import ModelError
 from .run import Run, behavior_at
 
@@ -192,8 +192,13 @@ class Task:
                        path, follows)  # fmt: skip
         except (KeyError, TypeError, ValueError) as err:
             raise ModelError(f"{where}: robot_task field {err} is missing or malformed") from None
-        if not (task.step > 0 and task.max_speed > 0 and len(task.path_m) == 2):
-            raise ModelError(f"{where}: robot_task step and max_speed must be positive")
+        if not (
+            STEP_RANGE[0] <= task.step <= STEP_RANGE[1] and 0 < task.max_speed < math.inf and len(task.path_m) == 2
+        ):
+            raise ModelError(
+                f"{where}: robot_task step must be {STEP_RANGE[0]:g} to {STEP_RANGE[1]:g} m and max_speed a positive "
+                f"number, not {task.step:g} and {task.max_speed:g}"
+            )
         return task
 
     def mismatches(self, runs: Sequence[Run]) -> list[str]:

@@ -509,6 +509,11 @@ def _meta_cases() -> dict[str, tuple]:
         "classes of numbers": (set_("classes", [0, 1]), "field 'classes' is [0, 1]"),
         "step a string": (set_("step_m", "1mm"), "field 'step_m' is \"1mm\""),
         "step negative": (set_("step_m", -0.001), "field 'step_m' is -0.001"),
+        "step 1e300": (set_("step_m", 1e300), "field 'step_m' is 1e+300, expected 5e-07 to 100000 m"),
+        "classes renamed": (
+            set_("classes", ["success", "fail"]),
+            'classes ["success", "fail"] are not the estimator\'s',
+        ),
         "extras a string": (set_("extras", "yes"), "field 'extras' is \"yes\""),
         "params a list": (set_("params", []), "field 'params' is []"),
         "n_samples a string": (set_("n_samples", "many"), "field 'n_samples' is \"many\""),
@@ -545,3 +550,14 @@ def test_malformed_meta_in_the_cli_is_one_line_exit_2(tmp_path):
     path = _write_model(tmp_path / "bad.pagmodel", json.dumps({**meta, "base": "nineteen"}).encode(), blob)
     done = cli("analyze", "--mcap", str(GOOD), "--model", str(path), timeout=20)
     assert_one_line_error(done, path, "meta.json field 'base' is \"nineteen\"")
+
+
+@pytest.mark.parametrize("field, value", [("step", 1e300), ("step", 1e-12), ("max_speed", 1e400), ("max_speed", -2.0)])
+def test_a_robot_task_with_an_absurd_step_or_speed_is_refused_naming_the_file(tmp_path, field, value):
+    """``robot_task`` is in meta.json, outside the estimators' hash: an edited step or jump speed
+    must not reach the encoder (a 1e300 m step encodes every run as nothing, silently)."""
+    meta, blob = _model_parts("behavior")
+    meta["robot_task"] = {**meta["robot_task"], field: value}
+    path = _write_model(tmp_path / "task.pagmodel", json.dumps(meta).encode(), blob)
+    with pytest.raises(ModelError, match=rf"^{path}: meta.json: robot_task step must be 5e-07 to 100000 m"):
+        load_model(path)

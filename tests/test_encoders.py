@@ -157,7 +157,7 @@ def test_bad_parameters_are_refused():
         FfEncoder(step=0)
     with pytest.raises(EncodingError):
         FfEncoder().push(np.arange(2), np.zeros((3, 3)))
-    with pytest.raises(EncodingError, match="unit steps in one sample"):
+    with pytest.raises(EncodingError, match="is too small: a sample may move up to"):
         FfEncoder(step=1e-9)  # up to 10^7 symbols from one 10 mm sample
     with pytest.raises(EncodingError):
         AffEncoder().push(0, [1.0, 2.0])

@@ -197,7 +197,7 @@ def test_defaults_and_bad_parameters():
         make_encoder("ff", 19, max_speed=1e-200, time_unit=1e-200)  # underflows to 0
     with pytest.raises(EncodingError, match="max_speed \\* time_unit"):
         make_encoder("ff", 19, max_speed=1e200, time_unit=1e200)  # overflows to inf
-    with pytest.raises(EncodingError, match="unit steps in one sample"):
+    with pytest.raises(EncodingError, match="is too small: a sample may move up to"):
         make_encoder("ff", 19, 1e-7)  # 0.5 m / 0.1 um: 5 * 10^6 symbols from one sample
     assert make_encoder("ff", 19, 1e-7, 0.05).max_jump == 0.05
 
@@ -312,3 +312,18 @@ def test_review_and_evaluate_report_the_jumps_they_bridged(tmp_path):
     r = run("evaluate", str(tmp_path / "jump.mcap"), "--model", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["encoding"]["faults"]["jumps"] == {"samples": 2, "runs": 1}
+
+
+def test_a_step_outside_its_range_is_refused_and_one_longer_than_the_motion_is_reported(tmp_path):
+    """``--step 1e300`` (or 1e-9) is a one-line usage error; a step longer than every run's motion
+    is legal but its silence is said: the runs that gave no symbol are counted."""
+    from .proc import run
+
+    rec = str(sorted(RECORDINGS.glob("*.mcap"))[0])
+    for bad in ("1e300", "1e-9"):
+        r = run("encode", rec, "--step", bad)
+        assert r.returncode == 2 and "--step: expected a unit step of 5e-07 to 100000 m" in r.stderr, r.stderr
+        assert r.stderr.strip().splitlines()[-1].startswith("pagstream encode: error: argument --step"), r.stderr
+    r = run("review", rec, "--step", "20", "-o", str(tmp_path / "s.rrd"))
+    assert r.returncode == 0, r.stderr
+    assert "1 run(s) gave no symbol (is the unit step longer than their motion?)" in r.stdout
