@@ -598,71 +598,85 @@ class TreeEnsemble:
         X = np.ascontiguousarray(np.asarray(X, dtype=np.float32), dtype=np.float64)
         if X.ndim != 2:
             raise ValueError(f"kind forest: expected a 2-D feature array, got shape {X.shape}")
-        out = np.zeros((X.shape[0], self.value.shape[1]))
-        arrays = (self.left, self.right, self.feature, self.threshold, self.nan_left, self.value, self.roots)
-        if _forest_kernel(X, *(np.ascontiguousarray(a) for a in arrays), out) != 0:
+        nodes, value = self.table()
+        out = np.zeros((X.shape[0], value.shape[1]))
+        cols = np.arange(X.shape[1], dtype=np.int64)
+        if _forest_kernel(X, cols, nodes, value, np.ascontiguousarray(self.roots, dtype=np.int64), out) != 0:
             raise ValueError("kind forest: the model's tree arrays are inconsistent (corrupt model file?)")
         return out / self.roots.size
 
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The nodes as one table for the compiled walk, made once per object (never saved): rows of
+        (threshold, left, right, 2 * feature + NaN-goes-left; left -1 at a leaf), and the leaf
+        class fractions. One row is 32 bytes, so a walk touches one cache line per node."""
+        cached = self.__dict__.get("_table")
+        if cached is None:
+            big = 2**40  # indices clipped to [-1, 2^40]: exact in float64, beyond any table, so still refused
+            code = 2 * np.clip(np.asarray(self.feature, np.int64), -1, big) + np.asarray(self.nan_left, bool)
+            kids = [np.clip(np.asarray(a, np.int64), -1, big) for a in (self.left, self.right)]
+            nodes = np.c_[self.threshold, kids[0], kids[1], code].astype(np.float64)
+            cached = self.__dict__["_table"] = (np.ascontiguousarray(nodes), np.ascontiguousarray(self.value, float))
+        return cached
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_table"}
+
+
+@numba.njit(cache=True, inline="always")
+def _leaf(x, cols, nodes, root) -> int:
+    """The leaf of the tree at ``root`` that row ``x`` reaches (feature f read as ``x[cols[f]]``,
+    compared in float32 as scikit-learn's trees do; NaN follows the split's learned side), or -1
+    on an inconsistent table: every index is checked before it is read, and a walk stops after
+    as many steps as the table has nodes (a cyclic tree)."""
+    m = nodes.shape[0]
+    node, steps = root, 0
+    while True:
+        if node < 0 or node >= m or steps > m:
+            return -1
+        left = int(nodes[node, 1])
+        if left < 0:
+            return node
+        code = int(nodes[node, 3])
+        f = code // 2
+        if f < 0 or f >= cols.shape[0] or cols[f] < 0 or cols[f] >= x.shape[0]:
+            return -1
+        v = x[cols[f]]
+        go_left = code % 2 == 1 if np.isnan(v) else np.float64(np.float32(v)) <= nodes[node, 0]
+        node = left if go_left else int(nodes[node, 2])
+        steps += 1
+
 
 @numba.njit(cache=True, nogil=True)
-def _forest_kernel(X, left, right, feature, threshold, nan_left, value, roots, out) -> int:
+def _forest_kernel(X, cols, nodes, values, roots, out) -> int:
     """Sum over trees, in tree order, of the leaf class fractions of each row of ``X`` into ``out``
-    (n, classes); 0, or -1 on inconsistent arrays (checked before every read)."""
-    m = left.shape[0]
-    if (right.shape[0] != m or feature.shape[0] != m or threshold.shape[0] != m or nan_left.shape[0] != m
-            or value.shape[0] != m or out.shape[0] != X.shape[0] or out.shape[1] != value.shape[1]):  # fmt: skip
+    (n, classes; ``TreeEnsemble.table``'s nodes and values); 0, or -1 on inconsistent arrays."""
+    if nodes.shape[1] != 4 or values.shape[0] != nodes.shape[0] or out.shape[0] != X.shape[0]:
+        return -1
+    if out.shape[1] != values.shape[1]:
         return -1
     for i in range(X.shape[0]):
         for j in range(roots.shape[0]):
-            node = roots[j]
-            steps = 0
-            while True:
-                if node < 0 or node >= m or steps > m:
-                    return -1
-                if left[node] < 0:
-                    break
-                f = feature[node]
-                if f < 0 or f >= X.shape[1]:
-                    return -1
-                x = X[i, f]
-                go_left = nan_left[node] if np.isnan(x) else x <= threshold[node]
-                node = left[node] if go_left else right[node]
-                steps += 1
-            for c in range(value.shape[1]):
-                out[i, c] += value[node, c]
+            node = _leaf(X[i], cols, nodes, roots[j])
+            if node < 0:
+                return -1
+            for c in range(values.shape[1]):
+                out[i, c] += values[node, c]
     return 0
 
 
 @numba.njit(cache=True)  # keeps the GIL: calls of a few us, as the encoder's
 def _axes_kernel(x, cols, nodes, values, roots, tree_axis, out) -> int:
     """Sum over trees, in tree order, of each tree's leaf values into ``out[tree_axis[tree]]``
-    (``KindClassifier._packed``'s table; the row's feature f is ``x[cols[f]]``, compared in
-    float32 as scikit-learn's trees do); 0, or -1 on inconsistent arrays (checked before every
-    read; a walk stops after as many steps as the table has nodes)."""
-    m = nodes.shape[0]
-    if (nodes.shape[1] != 4 or values.shape[0] != m or values.shape[1] != out.shape[1]
-            or tree_axis.shape[0] != roots.shape[0]):  # fmt: skip
+    (``KindClassifier._packed``'s table, as ``TreeEnsemble.table``'s with the axes' trees in one);
+    0, or -1 on inconsistent arrays."""
+    if nodes.shape[1] != 4 or values.shape[0] != nodes.shape[0] or values.shape[1] != out.shape[1]:
+        return -1
+    if tree_axis.shape[0] != roots.shape[0]:
         return -1
     for j in range(roots.shape[0]):
-        node = roots[j]
-        steps = 0
-        while True:
-            if node < 0 or node >= m or steps > m:
-                return -1
-            left = int(nodes[node, 1])
-            if left < 0:
-                break
-            code = int(nodes[node, 3])
-            f = code // 2
-            if f < 0 or f >= cols.shape[0] or cols[f] < 0 or cols[f] >= x.shape[0]:
-                return -1
-            v = x[cols[f]]
-            go_left = code % 2 == 1 if np.isnan(v) else np.float64(np.float32(v)) <= nodes[node, 0]
-            node = left if go_left else int(nodes[node, 2])
-            steps += 1
+        node = _leaf(x, cols, nodes, roots[j])
         a = tree_axis[j]
-        if a < 0 or a >= out.shape[0]:
+        if node < 0 or a < 0 or a >= out.shape[0]:
             return -1
         for c in range(out.shape[1]):
             out[a, c] += values[node, c]
@@ -807,10 +821,12 @@ class KindClassifier(ClassifierMixin, BaseEstimator):
                 n_trees.append(0 if e is None else int(e.roots.size))
                 if e is None:
                     continue
-                left, right = np.where(e.left < 0, -1, e.left + off), np.where(e.right < 0, -1, e.right + off)
-                nodes.append(np.c_[e.threshold, left, right, 2 * e.feature + e.nan_left])
+                table, value = e.table()
+                table = table.copy()
+                table[:, 1:3] = np.where(table[:, 1:3] < 0, -1, table[:, 1:3] + off)
+                nodes.append(table)
                 v = np.zeros((e.left.size, 3))
-                v[:, [int(c) + 1 for c in e.classes_.tolist()]] = e.value
+                v[:, [int(c) + 1 for c in e.classes_.tolist()]] = value
                 values.append(v)
                 roots.append(e.roots + off)
                 axis.append(np.full(e.roots.size, j, np.int64))
