@@ -416,6 +416,16 @@ def _kind_report(a: argparse.Namespace, paths: list[Path]) -> dict:
     return rep
 
 
+def _encoding_report(a: argparse.Namespace, out: dict, runs, enc) -> None:
+    """``out["encoding"]``: what the encoding did to the runs (printed unless ``--json``)."""
+    from . import evaluate as ev
+
+    faults, symbols = [lr.faults for lr in runs], [lr.grammar.symbol.size for lr in runs]
+    out["encoding"] = ev.encoding_summary(faults, enc.step, enc.max_speed, symbols)
+    if not a.json:
+        print(ev.format_encoding_summary(out["encoding"]))
+
+
 def evaluate(a: argparse.Namespace) -> int:
     from pagstream.training import expected_fit_warnings
 
@@ -444,11 +454,8 @@ def evaluate(a: argparse.Namespace) -> int:
             out["online_cv"] = ev.cross_validated_online(
                 runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, max_speed=enc.max_speed, folds=a.cv
             )
-            out["encoding"] = ev.encoding_summary(
-                [lr.faults for lr in runs], enc.step, enc.max_speed, [lr.grammar.symbol.size for lr in runs]
-            )
+            _encoding_report(a, out, runs, enc)
             if not a.json:
-                print(ev.format_encoding_summary(out["encoding"]))
                 print(ev.format_online(out["online_cv"]))
         elif a.model is not None or a.online:
             from .model_files import check_fit
@@ -457,11 +464,7 @@ def evaluate(a: argparse.Namespace) -> int:
             enc = options.encoding(a, models)
             runs = ev.load_labelled(paths, *enc)
             check_fit(models, [lr.run for lr in runs], strict=a.strict)
-            out["encoding"] = ev.encoding_summary(
-                [lr.faults for lr in runs], enc.step, enc.max_speed, [lr.grammar.symbol.size for lr in runs]
-            )
-            if not a.json:
-                print(ev.format_encoding_summary(out["encoding"]))
+            _encoding_report(a, out, runs, enc)
             if a.model is not None:
                 out["models"] = _model_scores(a, models, runs)
             if a.online:
