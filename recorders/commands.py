@@ -324,6 +324,7 @@ def record(a: argparse.Namespace) -> int:
 
         session_defaults(a)
     what = f"the ROS 2 topics of domain {a.domain} (rmw_zenoh)" if a.ros2 else a.key
+    refused: dict[str, int] = {}
     with open_session(a) as session:
         counts = rec(
             session,
@@ -333,13 +334,18 @@ def record(a: argparse.Namespace) -> int:
             stop=stop,
             on_start=lambda: print(f"recording {what} to {a.output}", file=sys.stderr, flush=True),
             ros2_domain=a.domain if a.ros2 else None,
+            refused=refused,
         )
     if a.json:
-        print(json.dumps({"recorded": counts}))
+        print(json.dumps({"recorded": counts, "refused": refused}))
     else:
         print(f"wrote {a.output}: {sum(counts.values())} messages on {len(counts)} topics")
         for k in sorted(counts):
             print(f"  {k}: {counts[k]}")
+    if refused:
+        said = ", ".join(f"{k} {n}" for k, n in sorted(refused.items()))
+        print(f"pagstream record: {sum(refused.values())} invalid message(s) not recorded: {said}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
 
 import zenoh
 
-from pagstream.errors import InputError
+from pagstream import records
+from pagstream.errors import DecodeError, InputError
 
 from .mcap_io import McapRecordWriter, Salvage, salvage_messages
 
 __all__ = ["record", "recover"]
+
+log = logging.getLogger(__name__)
 
 
 def record(
@@ -26,6 +30,7 @@ def record(
     queue: int = 100_000,
     on_start=None,
     ros2_domain: int | None = None,
+    refused: dict[str, int] | None = None,
 ) -> dict[str, int]:
     """Write every sample on ``key`` to ``out`` until ``stop`` is set or ``duration`` s pass.
 
@@ -37,9 +42,13 @@ def record(
     ``ros2_domain``: record the ROS 2 topics of that domain instead (rmw_zenoh's keys, ``key`` is
     ignored) as a ROS 2 MCAP bag (``rmw_zenoh.Ros2BagWriter``; a type without a known message
     definition is skipped, logged with its count).
+
+    A message on a robot's input stream (``pag/<robot>/pose`` ...) that is not a valid record is not
+    written (the analyzer refuses it too, and reading the file would stop at it): it is counted per
+    key into ``refused`` and logged once per key. Returns the messages written per topic.
     """
     stop = stop or threading.Event()
-    w, key, write = _writer(out, key, ros2_domain)
+    w, key, write = _writer(out, key, ros2_domain, {} if refused is None else refused)
     sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(queue))
     if on_start:
         on_start()
@@ -64,12 +73,24 @@ def record(
     return dict(w.counts)
 
 
-def _writer(out: str | os.PathLike, key: str, ros2_domain: int | None):
-    """``(writer, key to subscribe, write(sample, log time))``: pagstream's JSON recording of ``key``, or a
-    ROS 2 MCAP bag of the domain's rmw_zenoh keys."""
+def _writer(out: str | os.PathLike, key: str, ros2_domain: int | None, refused: dict[str, int]):
+    """``(writer, key to subscribe, write(sample, log time))``: pagstream's JSON recording of ``key``
+    (invalid input records counted into ``refused``, not written), or a ROS 2 MCAP bag of the
+    domain's rmw_zenoh keys."""
     if ros2_domain is None:
         w = McapRecordWriter(out, chunk_size=4 * 1024 * 1024)
-        return w, key, lambda s, t: w.write_key(str(s.key_expr), s.payload.to_bytes(), t)
+
+        def write_json(s: zenoh.Sample, t: int) -> None:
+            k, data = str(s.key_expr), s.payload.to_bytes()
+            why = _invalid(k, data)
+            if why is None:
+                w.write_key(k, data, t)
+                return
+            if k not in refused:
+                log.warning("%s: a message that is not a valid record is not recorded (%s)", k, why)
+            refused[k] = refused.get(k, 0) + 1
+
+        return w, key, write_json
     from .rmw_zenoh import Ros2BagWriter
 
     bag = Ros2BagWriter(out, ros2_domain)
@@ -79,6 +100,21 @@ def _writer(out: str | os.PathLike, key: str, ros2_domain: int | None):
         bag.write(str(s.key_expr), s.payload.to_bytes(), att, t)
 
     return bag, f"{int(ros2_domain)}/**", write
+
+
+def _invalid(key: str, data: bytes) -> str | None:
+    """Why ``data`` on ``key`` is not a valid input record (None when it is, or is not an input stream)."""
+    try:
+        _, stream = records.split_topic(key)
+    except DecodeError:
+        return None
+    if stream not in records.INPUT_STREAMS:
+        return None
+    try:
+        records.parse(stream, data)
+    except DecodeError as err:
+        return str(err)[:200]
+    return None
 
 
 def recover(broken: str | os.PathLike, out: str | os.PathLike) -> tuple[int, Salvage]:
