@@ -63,15 +63,16 @@ def import_hiro(a: argparse.Namespace) -> int:
         report = import_trials(a.dirs, out, outcome=a.outcome, progress=not a.quiet)
     for w in report.warnings:
         log.warning("%s", w)
-    for e in report.errors + ([report.stopped] if report.stopped else []):
+    errors = report.errors + ([report.stopped] if report.stopped else [])
+    for e in errors:
         print(f"pagstream: error: {e}", file=sys.stderr)
     sets = ", ".join(f"{k} {v}" for k, v in sorted(report.by_source.items()))
     left = f"; stopped with {report.not_tried} trial folders not imported" if report.stopped else ""
     print(
         f"imported {len(report.written)} trials ({sets or 'none'}), {report.samples:,} poses, into {a.output}; "
-        f"{len(report.warnings)} warnings, {len(report.errors)} errors{left}"
+        f"{len(report.warnings)} warnings, {len(errors)} errors{left}"
     )
-    return 2 if report.errors or report.stopped else 0
+    return 2 if errors else 0
 
 
 def import_ros(a: argparse.Namespace) -> int:

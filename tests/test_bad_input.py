@@ -198,7 +198,7 @@ def test_import_on_a_full_disk_stops_with_one_line_and_no_half_file(tmp_path):
     out = tmp_path / "out"
     p = pag("import", "hiro", src, "-o", out, "-q", limit=150_000)  # the real trial's 230 KB do not fit
     one_error(p, str(out / f"{REAL_TRIAL.name}.mcap"), "file too large")
-    assert "stopped with 2 trial folders not imported" in p.stdout
+    assert "0 warnings, 1 errors; stopped with 2 trial folders not imported" in p.stdout
     assert not out.exists(), "no half file, and the folder made for the import is gone again"
 
 
