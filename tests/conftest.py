@@ -1,3 +1,6 @@
+import contextlib
+import io
+import json
 from pathlib import Path
 
 import pytest
@@ -11,3 +14,19 @@ REAL_SUCCESS = RECORDINGS / "20121127-HIROSA-S-02.mcap"
 @pytest.fixture(scope="session")
 def bundled() -> list[Path]:
     return sorted(RECORDINGS.glob("*.mcap"))
+
+
+@pytest.fixture(scope="session")
+def evaluation(tmp_path_factory) -> tuple[dict, Path]:
+    """One ``pagstream evaluate`` of the bundled recordings with everything the tests check (the
+    bundled models, online metrics, the paper protocol at k 2,3 for FF and AFF, and plots): its JSON
+    output and the plots folder. Each part is what that option alone gives; running the protocol
+    once instead of in three tests saves about a minute of CI."""
+    from pagstream.cli import main
+
+    plots = tmp_path_factory.mktemp("evaluation") / "plots"
+    args = ["evaluate", str(RECORDINGS), "--model", "--online", "--protocol", "paper", "--ks", "2,3", "--repeats", "1"]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main([*args, "--plots", str(plots), "--json"]) == 0
+    return json.loads(out.getvalue()), plots

@@ -149,9 +149,8 @@ def test_model_trained_on_sim_failures_and_real_successes_does_not_call_every_lo
     assert (model.estimator.predict(Xc) == "success").mean() >= 0.9
 
 
-def test_evaluate_model_and_online_on_the_bundled_models(bundled, capsys):
-    assert main(["evaluate", *map(str, bundled), "--model", "--online", "--json"]) == 0
-    res = json.loads(capsys.readouterr().out)
+def test_evaluate_model_and_online_on_the_bundled_models(bundled, evaluation):
+    res, _ = evaluation
     for task in ("behavior", "outcome", "kind"):
         m = res["models"][task]
         assert sum(map(sum, m["confusion"])) == m["n"]
@@ -163,9 +162,8 @@ def test_evaluate_model_and_online_on_the_bundled_models(bundled, capsys):
     assert on["transitions_detected"] > 0
 
 
-def test_protocol_table_covers_every_set_and_method(bundled, capsys):
-    assert main(["evaluate", *map(str, bundled), "--protocol", "paper", "--ks", "2,3", "--repeats", "1", "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)["protocol"]["rows"]
+def test_protocol_table_covers_every_set_and_method(evaluation):
+    rows = evaluation[0]["protocol"]["rows"]
     cells = {(r["encoder"], r["task"], r["dataset"]) for r in rows}
     for enc in ("FF", "AFF"):
         for ds in ("C", "B", "F", "BC", "CF", "BCF"):

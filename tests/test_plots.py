@@ -3,35 +3,14 @@
 import numpy as np
 from PIL import Image
 
-from pagstream.cli import main
-
-from .conftest import RECORDINGS
-
 
 def colours(path) -> int:
-    img = np.asarray(Image.open(path).convert("RGB"))
-    return len(np.unique((img // 16).reshape(-1, 3), axis=0))
+    q = (np.asarray(Image.open(path).convert("RGB")) // 16).reshape(-1, 3).astype(np.int32)
+    return len(np.unique(q[:, 0] * 256 + q[:, 1] * 16 + q[:, 2]))  # one int per colour: a 1-D unique
 
 
-def test_plots_are_written_and_drawn(tmp_path, bundled):
-    out = tmp_path / "plots"
-    args = [
-        "evaluate",
-        str(RECORDINGS),
-        "--model",
-        "--protocol",
-        "paper",
-        "--ks",
-        "2,3",
-        "--repeats",
-        "1",
-        "--encoders",
-        "aff",
-        "--plots",
-        str(out),
-        "--json",
-    ]
-    assert main(args) == 0
+def test_plots_are_written_and_drawn(evaluation, bundled):
+    out = evaluation[1]  # evaluate recordings/ --model --online --protocol paper ... --plots DIR
     names = sorted(p.name for p in out.glob("*.png"))
     assert names == [
         "accuracy-vs-k-behavior.png",
