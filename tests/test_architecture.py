@@ -126,7 +126,8 @@ def test_the_wheel_holds_one_top_level_package_with_the_recordings(wheel):
 
 def test_the_wheel_installed_in_a_fresh_venv_runs_the_demo_from_another_folder(wheel, tmp_path):
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    # no pip of its own (ensurepip costs ~9 s): this environment's pip installs into it (--python)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     py = venv / "bin" / "python"
     site = subprocess.run(
         [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
@@ -134,7 +135,7 @@ def test_the_wheel_installed_in_a_fresh_venv_runs_the_demo_from_another_folder(w
     ).stdout.strip()  # fmt: skip
     # the dependencies come from this test's environment (no network); pagstream only from the wheel
     Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    pip = [str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)]
+    pip = [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", "--no-index", str(wheel)]
     subprocess.run(pip, check=True, timeout=300)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
