@@ -6,11 +6,13 @@ Every host but 127.0.0.1 is blocked, so the page cannot reach the network.
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import shutil
 import subprocess
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 
 CANDIDATES = ("/usr/lib/chromium/chromium-headless-shell", "/usr/bin/chromium-headless-shell")
@@ -24,8 +26,18 @@ def chromium() -> str | None:
     return shutil.which("chromium-headless-shell")
 
 
-def screenshot(url: str, out: Path, *, debug_port: int, wait_s: float = 20.0, size=(1600, 900)) -> Path:
-    """Load ``url``, let the wasm viewer start and draw for ``wait_s`` seconds, save a PNG to ``out``."""
+def screenshot(
+    url: str,
+    out: Path,
+    *,
+    debug_port: int,
+    wait_s: float = 60.0,
+    ready: Callable[[bytes], bool] | None = None,
+    size=(1600, 900),
+) -> Path:
+    """Load ``url`` and save a PNG of the page to ``out``: the first screenshot (one a second) that
+    ``ready`` accepts (the wasm viewer has drawn what the test looks for), else the one taken after
+    ``wait_s`` seconds."""
     import websocket
 
     exe = chromium()
@@ -63,13 +75,13 @@ def screenshot(url: str, out: Path, *, debug_port: int, wait_s: float = 20.0, si
         ws = websocket.create_connection(pages[0]["webSocketDebuggerUrl"], timeout=120)
         try:
             ws.send(json.dumps({"id": 1, "method": "Page.navigate", "params": {"url": url}}))
-            time.sleep(wait_s)
-            ws.send(json.dumps({"id": 2, "method": "Page.captureScreenshot", "params": {"format": "png"}}))
-            for _ in range(1000):
-                m = json.loads(ws.recv())
-                if m.get("id") == 2:
+            end = time.monotonic() + wait_s
+            for shot in itertools.count(2):
+                time.sleep(1.0)
+                png = _capture(ws, shot)
+                if time.monotonic() > end or (ready is not None and ready(png)):
                     break
-            out.write_bytes(base64.b64decode(m["result"]["data"]))
+            out.write_bytes(png)
         finally:
             ws.close()
     finally:
@@ -80,3 +92,12 @@ def screenshot(url: str, out: Path, *, debug_port: int, wait_s: float = 20.0, si
             proc.kill()
             proc.wait(10)
     return out
+
+
+def _capture(ws, msg_id: int) -> bytes:
+    ws.send(json.dumps({"id": msg_id, "method": "Page.captureScreenshot", "params": {"format": "png"}}))
+    for _ in range(1000):
+        m = json.loads(ws.recv())
+        if m.get("id") == msg_id:
+            return base64.b64decode(m["result"]["data"])
+    raise RuntimeError("chromium never answered the screenshot request")

@@ -1,5 +1,6 @@
 """The web viewer, served by `pagstream review --serve-web` on 127.0.0.1, drawn in headless Chromium."""
 
+import io
 import re
 import signal
 import subprocess
@@ -26,6 +27,17 @@ def distinct_colours(img: np.ndarray) -> int:
     return len(np.unique(q[:, 0].astype(np.int64) * 1024 + q[:, 1] * 32 + q[:, 2]))
 
 
+def drawn(png: bytes) -> tuple[bool, bool]:
+    """Whether the 3D view (left) and the time-series plots (middle) of a viewer screenshot are drawn."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+    h, w, _ = img.shape
+    view3d = img[int(0.06 * h) : int(0.7 * h), : int(0.38 * w)]
+    plots = img[int(0.06 * h) : int(0.95 * h), int(0.41 * w) : int(0.79 * w)]
+    return distinct_colours(view3d) > 40, distinct_colours(plots) > 40
+
+
 def test_review_serve_web_draws_the_blueprint(tmp_path):
     from PIL import Image
 
@@ -48,7 +60,7 @@ def test_review_serve_web_draws_the_blueprint(tmp_path):
         assert f"127.0.0.1:{web}" in url
         with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as r:
             assert r.status == 200
-        png = screenshot(url, tmp_path / "viewer.png", debug_port=free_port(), wait_s=20)
+        png = screenshot(url, tmp_path / "viewer.png", debug_port=free_port(), ready=lambda b: all(drawn(b)))
     finally:
         proc.send_signal(signal.SIGTERM)  # ends the viewer server it started, too
         try:
@@ -59,10 +71,7 @@ def test_review_serve_web_draws_the_blueprint(tmp_path):
     assert proc.returncode == 0
     with pytest.raises(OSError):
         urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=3)  # the web server is gone
-    img = np.asarray(Image.open(png).convert("RGB"))
-    h, w, _ = img.shape
-    assert (h, w) == (900, 1600)
-    view3d = img[int(0.06 * h) : int(0.7 * h), : int(0.38 * w)]
-    plots = img[int(0.06 * h) : int(0.95 * h), int(0.41 * w) : int(0.79 * w)]
-    assert distinct_colours(view3d) > 40, "the 3D view shows coloured trajectories"
-    assert distinct_colours(plots) > 40, "the time series are drawn"
+    assert np.asarray(Image.open(png)).shape[:2] == (900, 1600)
+    trajectories, series = drawn(png.read_bytes())
+    assert trajectories, "the 3D view shows coloured trajectories"
+    assert series, "the time series are drawn"
