@@ -2,8 +2,8 @@
 
 import json
 import logging
+import socket
 import subprocess
-import sys
 import time
 from collections import Counter
 
@@ -13,7 +13,7 @@ from rerun.chunk import RrdReader
 
 from pagstream import Run, encode, records
 from pagstream.analyzers.processes import free_port
-from pagstream.analyzers.rerun_sink import RerunTarget, entity_name
+from pagstream.analyzers.rerun_sink import RerunSink, RerunTarget, entity_name
 from pagstream.analyzers.review import rerun_binary, review
 from pagstream.cli import main
 from pagstream.codemap import codemap_image, symbol_palette
@@ -181,55 +181,52 @@ def test_live_rows_give_the_same_rows_as_columns(tmp_path):
     assert rows(s, "/robots/hiro/outcome/score").num_rows == len(range(0, run.t.size, 500))
 
 
+def _listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+    raise AssertionError(f"the Rerun proxy never listened on 127.0.0.1:{port} (exit {proc.poll()})")
+
+
 @pytest.mark.parametrize("viewer", ["absent", "vanishes"])
-def test_viewer_that_is_absent_or_vanishes_is_reported_and_the_file_is_still_written(tmp_path, viewer):
+def test_viewer_that_is_absent_or_vanishes_is_reported_and_the_file_is_still_written(
+    tmp_path, viewer, monkeypatch, capsys
+):
     port = free_port()
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     proxy = None
     if viewer == "vanishes":
+        rerun = [rerun_binary(), "--bind", "127.0.0.1", "--port", str(port), "--serve-grpc"]
         proxy = subprocess.Popen(
-            [
-                rerun_binary(),
-                "--bind",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                "--serve-grpc",
-                "--save",
-                str(tmp_path / "p.rrd"),
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
+            [*rerun, "--save", str(tmp_path / "p.rrd")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
-        time.sleep(1.5)
+        log_run = RerunSink.log_run
+
+        def vanish_then_log(self, *args, **kwargs):
+            if proxy.poll() is None:  # connected: the viewer goes away while the review is logging
+                proxy.terminate()
+                proxy.wait(10)
+            return log_run(self, *args, **kwargs)
+
+        monkeypatch.setattr(RerunSink, "log_run", vanish_then_log)
     out = tmp_path / "local.rrd"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pagstream",
-            "review",
-            *map(str, sorted(REAL_SUCCESS.parent.glob("*.mcap"))),
-            *(["--connect", url] if viewer == "absent" else ["--rerun", f"connect:{url}"]),  # both spellings
-            "-o",
-            str(out),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    recordings = [str(REAL_SUCCESS), str(REAL_SUCCESS.parent / "XX.mcap")]
+    spelling = ["--connect", url] if viewer == "absent" else ["--rerun", f"connect:{url}"]  # both spellings
     try:
         if proxy is not None:
-            time.sleep(1.0)
-            proxy.terminate()  # the viewer goes away while the review is still logging
-            proxy.wait(10)
-        stdout, stderr = proc.communicate(timeout=90)
+            _listening(port, proxy)
+        code = main(["review", *recordings, *spelling, "-o", str(out)])
     finally:
-        for p in (proc, proxy):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait(10)
-    assert proc.returncode == 2, stderr
+        if proxy is not None and proxy.poll() is None:
+            proxy.kill()
+            proxy.wait(10)
+    stdout, stderr = capsys.readouterr()
+    assert code == 2, stderr
+    assert proxy is None or proxy.returncode is not None
     assert f"wrote {out}" in stdout and "sent to" not in stdout, "never claims what did not happen"
     (line,) = [ln for ln in stderr.splitlines() if ln.startswith("pagstream: error:")]
     assert f"the Rerun viewer at {url} did not get the data" in line
