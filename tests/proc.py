@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import json
+import logging
 import signal
 import subprocess
 import sys
@@ -49,6 +51,31 @@ def run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "pagstream", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
     )
+
+
+def call(*args: str) -> subprocess.CompletedProcess:
+    """Run a pagstream command in this process (``pagstream.cli.main``), for tests where the process
+    boundary is not the point: the exit code, stdout and stderr (the CLI's log lines included, as
+    ``run`` would get them) without a new interpreter's start-up (seconds on a loaded 2-core CI)."""
+    from pagstream.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    handler = logging.StreamHandler(err)
+    handler.setFormatter(logging.Formatter("pagstream: %(levelname)s: %(message)s"))  # the CLI's format
+    root = logging.getLogger()
+    level = root.level
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if "-v" in args or "--verbose" in args else logging.INFO)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as e:  # argparse's usage errors
+                code = e.code if isinstance(e.code, int) else 1
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(level)
+    return subprocess.CompletedProcess(["pagstream", *args], code, out.getvalue(), err.getvalue())
 
 
 def last_json(text: str) -> dict:

@@ -10,7 +10,7 @@ import pytest
 from pagstream.recorders.sources import read_run
 from pagstream.task import FIT_FACTOR, Task
 
-from .proc import last_json, outputs_by_robot, run
+from .proc import call, last_json, outputs_by_robot, run
 from .rrd import ns, rows, store
 from .tasks import TASKS, fast_10hz, one_phase, pick_and_place, two_phase, write_task
 
@@ -21,7 +21,7 @@ def two(tmp_path_factory):
     runs = two_phase(12, 0)
     write_task(runs[:6], root / "train")
     write_task(runs[6:], root / "test")
-    r = run("train", str(root / "train"), "--task", "behavior", "-o", str(root / "m" / "behavior.pagmodel"))
+    r = call("train", str(root / "train"), "--task", "behavior", "-o", str(root / "m" / "behavior.pagmodel"))
     assert r.returncode == 0, r.stderr
     assert "classes push, retract" in r.stdout and "chosen from the recordings" in r.stdout
     assert "'tracker': 'window " in r.stdout and "boundary on" in r.stdout  # what the tracker chose
@@ -29,7 +29,7 @@ def two(tmp_path_factory):
 
 
 def test_a_two_phase_task_trains_and_beats_its_baselines_on_unseen_runs(two):
-    r = run("evaluate", str(two / "test"), "--model", str(two / "m"), "--json")
+    r = call("evaluate", str(two / "test"), "--model", str(two / "m"), "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)["models"]["behavior"]
     assert res["labels"] == ["push", "retract"]
@@ -38,7 +38,7 @@ def test_a_two_phase_task_trains_and_beats_its_baselines_on_unseen_runs(two):
 
 
 def test_a_behavior_model_alone_gives_online_frame_accuracy(two):
-    r = run("evaluate", str(two / "test"), "--model", str(two / "m"), "--online", "--json")
+    r = call("evaluate", str(two / "test"), "--model", str(two / "m"), "--online", "--json")
     assert r.returncode == 0, r.stderr
     on = json.loads(r.stdout)["online"]
     assert on["threshold"] is None and on["runs"] == 6
@@ -48,7 +48,7 @@ def test_a_behavior_model_alone_gives_online_frame_accuracy(two):
 def test_analyze_annotates_with_the_tasks_own_names_and_no_internal_error(two, tmp_path):
     out = tmp_path / "out.mcap"
     recs = sorted((two / "test").glob("*.mcap"))[:2]
-    r = run("analyze", "--mcap", *map(str, recs), "--model", str(two / "m"), "--record", str(out))
+    r = call("analyze", "--mcap", *map(str, recs), "--model", str(two / "m"), "--record", str(out))
     assert r.returncode == 0, r.stderr
     assert last_json(r.stdout)["stats"]["faults"] == {}
     anns = [a for robot in outputs_by_robot(out).values() for a in robot["annotation"]]
@@ -58,9 +58,9 @@ def test_analyze_annotates_with_the_tasks_own_names_and_no_internal_error(two, t
 
 def test_a_one_behavior_task_trains_and_annotates(tmp_path):
     write_task(one_phase(4, 1), tmp_path / "runs")
-    r = run("train", str(tmp_path / "runs"), "--task", "behavior", "-o", str(tmp_path / "m" / "behavior.pagmodel"))
+    r = call("train", str(tmp_path / "runs"), "--task", "behavior", "-o", str(tmp_path / "m" / "behavior.pagmodel"))
     assert r.returncode == 0, r.stderr
-    r = run("evaluate", str(tmp_path / "runs"), "--model", str(tmp_path / "m"), "--online", "--json")
+    r = call("evaluate", str(tmp_path / "runs"), "--model", str(tmp_path / "m"), "--online", "--json")
     assert r.returncode == 0, r.stderr
     on = json.loads(r.stdout)["online"]
     assert on["frame_accuracy_all"] == 1.0
@@ -70,18 +70,18 @@ def test_a_one_behavior_task_trains_and_annotates(tmp_path):
 
 def test_the_bundled_hiro_models_warn_on_a_foreign_task_and_strict_refuses(tmp_path):
     write_task(pick_and_place(2, 3), tmp_path / "runs")
-    r = run("review", str(tmp_path / "runs"), "--model", "-o", str(tmp_path / "r.rrd"))
+    r = call("review", str(tmp_path / "runs"), "--model", "-o", str(tmp_path / "r.rrd"))
     assert r.returncode == 0, r.stderr
     warned = [ln for ln in r.stderr.splitlines() if "does not fit these recordings" in ln]
     assert any("were never seen in training" in ln for ln in warned), r.stderr
-    r = run("review", str(tmp_path / "runs"), "--model", "--strict", "-o", str(tmp_path / "s.rrd"))
+    r = call("review", str(tmp_path / "runs"), "--model", "--strict", "-o", str(tmp_path / "s.rrd"))
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("pagstream: error:")]
     assert r.returncode == 2 and len(err) == 1 and "--strict" in err[0]
 
 
 def test_the_live_analyzer_warns_once_about_behaviors_the_model_never_saw(tmp_path):
     write_task(pick_and_place(1, 4), tmp_path / "runs")
-    r = run("analyze", "--mcap", str(tmp_path / "runs"))
+    r = call("analyze", "--mcap", str(tmp_path / "runs"))
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if "is not one the model knows" in ln]
     assert {ln.split("'")[1] for ln in lines} == {"reach", "grasp", "lift", "carry", "place"}
@@ -90,7 +90,7 @@ def test_the_live_analyzer_warns_once_about_behaviors_the_model_never_saw(tmp_pa
 def test_review_puts_runs_on_absolute_clocks_on_a_run_time_timeline_from_zero(two, tmp_path):
     out = tmp_path / "two.rrd"
     recs = sorted((two / "test").glob("*.mcap"))[:2]
-    r = run("review", *map(str, recs), "--model", str(two / "m"), "-o", str(out))
+    r = call("review", *map(str, recs), "--model", str(two / "m"), "-o", str(out))
     assert r.returncode == 0, r.stderr
     s = store(out)
     starts = []
@@ -173,10 +173,10 @@ def test_the_paper_protocol_on_a_tiny_foreign_set_gives_its_table_without_librar
 
 def test_a_base_other_than_the_models_is_refused_and_another_step_is_said(two):
     rec = str(sorted((two / "test").glob("*.mcap"))[0])
-    r = run("evaluate", rec, "--model", str(two / "m"), "--base", "7")
+    r = call("evaluate", rec, "--model", str(two / "m"), "--base", "7")
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and "--base 7: the models read AFF DCC19 grammars" in err[0], r.stderr
-    r = run("evaluate", rec, "--model", str(two / "m"), "--step", "0.5")
+    r = call("evaluate", rec, "--model", str(two / "m"), "--step", "0.5")
     assert r.returncode == 0 and "--step 0.5 m instead of the models' own" in r.stderr, r.stderr
     assert "encoding: 1 runs, step 500 mm" in r.stdout
 
@@ -187,15 +187,15 @@ def test_analyze_checks_the_models_fit_and_strict_refuses_and_a_file_without_pos
 
     write_task(pick_and_place(1, 4), tmp_path / "runs")
     rec_path = str(next((tmp_path / "runs").glob("*.mcap")))
-    r = run("analyze", "--mcap", rec_path, "--model")
+    r = call("analyze", "--mcap", rec_path, "--model")
     assert r.returncode == 0 and "the behavior model does not fit these recordings" in r.stderr, r.stderr
-    r = run("analyze", "--mcap", rec_path, "--model", "--strict")
+    r = call("analyze", "--mcap", rec_path, "--model", "--strict")
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("pagstream: error:")]
     assert r.returncode == 2 and len(err) == 1 and "(--strict)" in err[0], r.stderr
     empty = tmp_path / "no-poses.mcap"
     with McapRecordWriter(empty) as w:
         w.write_key(rec.key("arm", "transition"), rec.dumps(rec.Transition(5, "reach").to_json()), 5)
-    r = run("analyze", "--mcap", str(empty))  # no models: the check is the one after reading
+    r = call("analyze", "--mcap", str(empty))  # no models: the check is the one after reading
     assert r.returncode == 2 and "no-poses.mcap: no /pag/<robot>/pose messages" in r.stderr, r.stderr
 
 
