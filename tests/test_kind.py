@@ -148,9 +148,16 @@ def synthetic():
     return train, test
 
 
-def test_per_axis_model_answers_kinds_it_never_saw(synthetic):
-    train, test = synthetic
-    model = fit_task(train, "kind", encoder="AFF", base=19, step=1e-3)
+@pytest.fixture(scope="module")
+def models(synthetic):
+    """The behavior and kind models of the synthetic training runs, fitted once for the module."""
+    train, _ = synthetic
+    return {t: fit_task(train, t, encoder="AFF", base=19, step=1e-3) for t in ("behavior", "kind")}
+
+
+def test_per_axis_model_answers_kinds_it_never_saw(synthetic, models):
+    _, test = synthetic
+    model = models["kind"]
     assert model.estimator.axes_ == ["x", "y", "r"]
     X = np.array([kind_features(lr.run.t, lr.run.xyz, lr.run.quat, contact_ns=lr.run.transitions[1][0],
                                 symbols=lr.grammar.symbol, max_speed=model.kind_settings.max_speed)
@@ -186,6 +193,7 @@ def test_model_file_round_trip_and_refuses_bad_settings(synthetic, tmp_path):
     from pagstream.errors import ModelError
 
     train, test = synthetic
+    # its own fit: a KindClassifier that has predicted carries caches skops cannot save (TypeError)
     model = fit_task(train, "kind", encoder="AFF", base=19, step=1e-3)
     path = tmp_path / "kind.pagmodel"
     save_model(model, path)
@@ -211,12 +219,6 @@ def _pipeline(models, tracker_every=1.0):
         "aff", 19, 1e-3, classifier=RollingClassifier.from_models(models),
         kind=KindTracker.from_models(models, every_s=tracker_every),
     )  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def models(synthetic):
-    train, _ = synthetic
-    return {t: fit_task(train, t, encoder="AFF", base=19, step=1e-3) for t in ("behavior", "kind")}
 
 
 def test_online_kind_from_first_contact_on_and_any_chunking(models, synthetic):
