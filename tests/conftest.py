@@ -30,3 +30,15 @@ def evaluation(tmp_path_factory) -> tuple[dict, Path]:
     with contextlib.redirect_stdout(out):
         assert main([*args, "--plots", str(plots), "--json"]) == 0
     return json.loads(out.getvalue()), plots
+
+
+@pytest.fixture(scope="session")
+def demo(tmp_path_factory) -> tuple[Path, str]:
+    """``pagstream demo -o DIR/pagstream-demo.rrd`` run once: the .rrd and what it printed."""
+    from pagstream.cli import main
+
+    rrd = tmp_path_factory.mktemp("demo") / "pagstream-demo.rrd"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["demo", "-o", str(rrd)]) == 0
+    return rrd, out.getvalue()

@@ -71,9 +71,8 @@ def test_bad_recording_is_one_line_and_exit_2(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
-def test_demo_summarises_every_bundled_run(bundled, capsys):
-    assert main(["demo"]) == 0
-    out = capsys.readouterr().out
+def test_demo_summarises_every_bundled_run(bundled, demo):
+    out = demo[1]
     for p in bundled:
         assert read_run(p).run_id in out
 

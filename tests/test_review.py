@@ -28,10 +28,8 @@ S02 = "/robots/20121127-HIROSA-S-02"
 
 
 @pytest.fixture(scope="module")
-def demo_rrd(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo") / "pagstream-demo.rrd"
-    assert main(["demo", "-o", str(out)]) == 0
-    return out
+def demo_rrd(demo):
+    return demo[0]
 
 
 def test_demo_rrd_has_both_timelines_and_every_run(demo_rrd, bundled):
