@@ -300,16 +300,16 @@ def test_review_and_evaluate_report_the_jumps_they_bridged(tmp_path):
 
     from pagstream.recorders.mcap_io import write_run
 
-    from .proc import run
+    from .proc import call
 
     src = read_run(sorted(RECORDINGS.glob("*.mcap"))[0])
     xyz = src.xyz.copy()
     xyz[xyz.shape[0] // 2 :] += [0.3, 0.0, 0.0]
     write_run(dataclasses.replace(src, xyz=xyz), tmp_path / "jump.mcap")
-    r = run("review", str(tmp_path / "jump.mcap"), "-o", str(tmp_path / "j.rrd"))
+    r = call("review", str(tmp_path / "jump.mcap"), "-o", str(tmp_path / "j.rrd"))
     assert r.returncode == 0, r.stderr
     assert "jumps above 2 m/s: 2 sample(s) bridged as jumps in 1 run(s)" in r.stdout
-    r = run("evaluate", str(tmp_path / "jump.mcap"), "--model", "--json")
+    r = call("evaluate", str(tmp_path / "jump.mcap"), "--model", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["encoding"]["faults"]["jumps"] == {"samples": 2, "runs": 1}
 
