@@ -3,6 +3,7 @@
 import pytest
 
 from pagstream.cli import main
+from pagstream.recorders.mcap_io import read_metadata
 from pagstream.recorders.sources import read_run
 
 from .conftest import ROOT
@@ -18,5 +19,9 @@ def test_import_all_176_trials_and_report_counts(tmp_path, capsys):
     assert "0 errors" in out
     files = sorted(tmp_path.glob("*.mcap"))
     assert len(files) == 176
-    kinds = {read_run(f).kind for f in files if f.name.startswith("XX")}
-    assert {"none", "+r", "-r", "+x", "-y"} <= kinds
+    kind_of = {f: dict(read_metadata(f))["pag.run"]["kind"] for f in files if f.name.startswith("XX")}
+    wanted = {"none", "+r", "-r", "+x", "-y"}
+    assert wanted <= set(kind_of.values())
+    for k in wanted:  # as a reader of the file sees it (read_run on all 135 would cost ~4 s)
+        f = next(f for f, v in kind_of.items() if v == k)
+        assert read_run(f).kind == k, f
