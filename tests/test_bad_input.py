@@ -21,7 +21,7 @@ from pagstream.recorders.mcap_io import McapRecordWriter, iter_messages, read_me
 from pagstream.recorders.sources import read_run
 
 from .conftest import HIRO_FIXTURES, RECORDINGS, ROOT
-from .proc import finish, start, wait_line
+from .proc import call, finish, start, wait_line
 
 REC = RECORDINGS / "XX.mcap"
 REAL = RECORDINGS / "20121127-HIROSA-S-02.mcap"
@@ -177,7 +177,7 @@ def test_recorder_on_a_full_disk_stops_with_one_line_and_keeps_every_complete_ch
         msgs = list(iter_messages(out))
         assert len(msgs) == kept and all(json.loads(m.data) for m in msgs)
         fixed = tmp_path / "fixed.mcap"
-        r = pag("recover", out, "-o", fixed)
+        r = call("recover", str(out), "-o", str(fixed))  # in-process: the recorder's process was the point
         assert r.returncode == 0 and f"{kept} messages salvaged" in r.stdout, r.stderr
         assert len(list(iter_messages(fixed))) == kept
 
