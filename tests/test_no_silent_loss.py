@@ -18,7 +18,7 @@ from pagstream.recorders.sources import read_run
 from pagstream.recorders.zenoh_io import pack_attachment, reliable_publisher, wait_matching, zenoh_config
 
 from .conftest import RECORDINGS
-from .proc import finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
+from .proc import call, finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
 
 HIRO = sorted(RECORDINGS.glob("20121127-HIROSA-S-*.mcap"))  # ten real runs, ~98k messages at --rate 0
 FOUR = [
@@ -133,7 +133,7 @@ def test_replay_waits_for_late_sharded_analyzers_behind_a_router(tmp_path):
     assert rep["confirmed"] == rep["sent"] and len(rep["analyzers"]) == 2
     robots = [f"robot-{i}" for i in range(8)]
     per_shard = [outputs_by_robot(tmp_path / f"shard{i}.mcap") for i in range(2)]
-    single = run("analyze", "--mcap", *map(str, recs), "--record", str(tmp_path / "single.mcap"))
+    single = call("analyze", "--mcap", *map(str, recs), "--record", str(tmp_path / "single.mcap"))  # offline
     assert single.returncode == 0, single.stderr
     ref = outputs_by_robot(tmp_path / "single.mcap")
     for r in robots:
@@ -181,7 +181,7 @@ def test_peer_mode_through_a_router_exchanges_data(tmp_path):
     assert acode == 0, aerr
     rep = last_json(rp.stdout)
     assert rep["confirmed"] == rep["sent"] and sum(rep["sent"].values()) > 10_000
-    off = run("analyze", "--mcap", *map(str, two), "--record", str(tmp_path / "off.mcap"))
+    off = call("analyze", "--mcap", *map(str, two), "--record", str(tmp_path / "off.mcap"))  # the offline reference
     assert off.returncode == 0, off.stderr
     assert outputs_by_robot(tmp_path / "live.mcap") == outputs_by_robot(tmp_path / "off.mcap")
     assert last_json(aout)["stats"]["totals"]["received"] == sum(rep["sent"].values())
