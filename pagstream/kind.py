@@ -731,10 +731,16 @@ class KindClassifier(ClassifierMixin, BaseEstimator):
     combine : {"known", "any"}
     """
 
+    _CACHES = ("_col_index", "_packed_forests", "_known_kinds")  # made on use, never saved
+
     def __init__(self, estimator=None, columns: Sequence[int] | None = None, combine: str = "known"):
         self.estimator = estimator
         self.columns = columns
         self.combine = combine
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        return {k: v for k, v in state.items() if k not in self._CACHES}
 
     def _cols(self, X: np.ndarray) -> np.ndarray:
         if self.columns is None:

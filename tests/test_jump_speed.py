@@ -317,13 +317,13 @@ def test_review_and_evaluate_report_the_jumps_they_bridged(tmp_path):
 def test_a_step_outside_its_range_is_refused_and_one_longer_than_the_motion_is_reported(tmp_path):
     """``--step 1e300`` (or 1e-9) is a one-line usage error; a step longer than every run's motion
     is legal but its silence is said: the runs that gave no symbol are counted."""
-    from .proc import run
+    from .proc import call
 
     rec = str(sorted(RECORDINGS.glob("*.mcap"))[0])
     for bad in ("1e300", "1e-9"):
-        r = run("encode", rec, "--step", bad)
+        r = call("encode", rec, "--step", bad)
         assert r.returncode == 2 and "--step: expected a unit step of 5e-07 to 100000 m" in r.stderr, r.stderr
         assert r.stderr.strip().splitlines()[-1].startswith("pagstream encode: error: argument --step"), r.stderr
-    r = run("review", rec, "--step", "20", "-o", str(tmp_path / "s.rrd"))
+    r = call("review", rec, "--step", "20", "-o", str(tmp_path / "s.rrd"))
     assert r.returncode == 0, r.stderr
     assert "1 run(s) gave no symbol (is the unit step longer than their motion?)" in r.stdout

@@ -193,14 +193,15 @@ def test_model_file_round_trip_and_refuses_bad_settings(synthetic, tmp_path):
     from pagstream.errors import ModelError
 
     train, test = synthetic
-    # its own fit: a KindClassifier that has predicted carries caches skops cannot save (TypeError)
     model = fit_task(train, "kind", encoder="AFF", base=19, step=1e-3)
+    X = np.array([kind_features(lr.run.t, lr.run.xyz, lr.run.quat, symbols=lr.grammar.symbol) for lr in test])
+    before = model.estimator.predict(X)
+    model.estimator._axis_proba_row(X[0])  # a used model (its caches made) saves as a fresh one
     path = tmp_path / "kind.pagmodel"
     save_model(model, path)
     back = load_model(path)
     assert back.kind_settings == model.kind_settings
-    X = np.array([kind_features(lr.run.t, lr.run.xyz, lr.run.quat, symbols=lr.grammar.symbol) for lr in test])
-    assert np.array_equal(back.estimator.predict(X), model.estimator.predict(X))
+    assert np.array_equal(back.estimator.predict(X), before)
     with zipfile.ZipFile(path) as z:
         meta, blob = json.loads(z.read("meta.json")), z.read("estimators.skops")
     meta["kind_settings"]["base"] = 20
