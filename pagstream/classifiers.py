@@ -120,15 +120,26 @@ class _LinearCache:
 
 # WindowFeatures state: an int64 array [base, ring size R, the 4 window sizes, symbols so far, first
 # symbol's time (ns), the ring of the last R symbols, the ring of their times] and a float64 array
-# [counts of the 3 windows and of the whole run (4 x base), the latest row (width)].
+# [counts of the 3 windows and of the whole run (4 x base), the latest row (width), then the
+# geometry: 1 / unit step (1/m), the last symbol's raw position (3, m), the bridged position
+# relative to the first symbol's (3, m), the ring of the last R bridged positions (3 R)].
 _I_BASE, _I_RING, _I_SIZES, _I_N, _I_T0, _I_HEAD = 0, 1, 2, 6, 7, 8
+_N_GEO = 9  # geometry columns: position from the run's first symbol, two directions of motion
+_G_STATE = 7  # geometry state before its ring: 1 / step, raw position, bridged position
+_JUMP_STEPS = 4.0  # unit steps: consecutive symbols farther apart are a logger jump, bridged
 _MIN_SECONDS = 1e-3  # s: floor under seconds per symbol, so symbols completed in one sample stay finite
 _MAX_LEAVE = 0.99  # the boundary gain never makes leaving a state surer than this
 
 
+def _width(base: int) -> int:
+    """``WindowFeatures`` columns for an alphabet of ``base`` symbols."""
+    return 4 * base + 6 + _N_GEO
+
+
 @numba.njit(cache=True, nogil=True)
-def _feature_step(symbol, t, ist, fst, row):
-    """One more symbol into the window state ``ist``/``fst``; its ``WindowFeatures`` row into ``row``.
+def _feature_step(symbol, t, xyz, ist, fst, row):
+    """One more symbol (completed at position ``xyz``, 3 floats, m) into the window state
+    ``ist``/``fst``; its ``WindowFeatures`` row into ``row``.
 
     Sequential arithmetic on exact integer counts, so any chunking gives the same bits. The caller
     checks the shapes (``_window_ok``)."""
@@ -157,15 +168,48 @@ def _feature_step(symbol, t, ist, fst, row):
         k = min(n - 1, ist[_I_SIZES + i])
         sec = 0.0 if k == 0 else (t - ist[rt + (n - 1 - k) % R]) / 1e9 / k
         row[4 * b + 2 + i] = math.log(_MIN_SECONDS + sec)
+    _geometry_step(xyz, n, ist, fst[4 * b + row.shape[0] :], row[4 * b + 6 :])
 
 
 @numba.njit(cache=True, nogil=True)
-def _window_ok(symbols, t, ist, fst, width) -> bool:
+def _geometry_step(xyz, n, ist, g, out) -> None:
+    """The geometry columns of symbol ``n`` (1-based) into ``out`` (``_N_GEO``): its bridged position
+    from the first symbol's in unit steps, squashed (sign * log1p), then the direction (unit vector,
+    world frame) of the motion over the last ``window // 3`` and the last ``window`` symbols (0 with
+    no motion). Consecutive symbols more than ``_JUMP_STEPS`` unit steps apart are a logger jump:
+    the displacement is left out, as the encoder bridges it. ``g``: the geometry state."""
+    R, inv = ist[_I_RING], g[0]
+    ring = _G_STATE + 3 * ((n - 1) % R)
+    dist = 0.0
+    for j in range(3):
+        dist += (xyz[j] - g[1 + j]) ** 2
+    moved = n > 1 and math.sqrt(dist) * inv <= _JUMP_STEPS
+    for j in range(3):
+        g[4 + j] = g[4 + j] + (xyz[j] - g[1 + j]) if moved else g[4 + j] if n > 1 else 0.0
+        g[1 + j] = xyz[j]
+        g[ring + j] = g[4 + j]
+        q = g[4 + j] * inv
+        out[j] = math.copysign(math.log1p(abs(q)), q)
+    for i in range(2):
+        k = min(n - 1, ist[_I_SIZES + 1 + i])
+        back = _G_STATE + 3 * ((n - 1 - k) % R)
+        norm = 0.0
+        for j in range(3):
+            norm += (g[4 + j] - g[back + j]) ** 2
+        norm = math.sqrt(norm)
+        for j in range(3):
+            out[3 + 3 * i + j] = (g[4 + j] - g[back + j]) / norm if norm * inv > 1e-9 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_ok(symbols, t, xyz, ist, fst, width) -> bool:
     """Shapes and values the window kernels rely on (numba does not check indices)."""
-    if ist.shape[0] < _I_HEAD or t.shape[0] != symbols.shape[0]:
+    if ist.shape[0] < _I_HEAD or t.shape[0] != symbols.shape[0] or xyz.shape[0] != symbols.shape[0]:
         return False
     b, R = ist[_I_BASE], ist[_I_RING]
-    if b < 1 or ist.shape[0] != _I_HEAD + 2 * R or fst.shape[0] != 8 * b + 6 or width != 4 * b + 6:
+    if b < 1 or R < 1 or ist.shape[0] != _I_HEAD + 2 * R or width != 4 * b + 6 + _N_GEO or xyz.shape[1] != 3:
+        return False
+    if fst.shape[0] != 4 * b + width + _G_STATE + 3 * R:
         return False
     for i in range(4):
         if ist[_I_SIZES + i] < 1 or ist[_I_SIZES + i] >= R:
@@ -177,12 +221,12 @@ def _window_ok(symbols, t, ist, fst, width) -> bool:
 
 
 @numba.njit(cache=True, nogil=True)
-def _window_kernel(symbols, t, ist, fst, out) -> int:
+def _window_kernel(symbols, t, xyz, ist, fst, out) -> int:
     """``WindowFeatures`` rows of ``symbols`` into ``out`` (n, width); 0, or -1 on bad shapes."""
-    if out.shape[0] != symbols.shape[0] or not _window_ok(symbols, t, ist, fst, out.shape[1]):
+    if out.shape[0] != symbols.shape[0] or not _window_ok(symbols, t, xyz, ist, fst, out.shape[1]):
         return -1
     for k in range(symbols.shape[0]):
-        _feature_step(symbols[k], t[k], ist, fst, out[k])
+        _feature_step(symbols[k], t[k], xyz[k], ist, fst, out[k])
     return 0
 
 
@@ -282,63 +326,75 @@ def _filter_kernel(rows, model, alpha, first, out) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_kernel(symbols, t, ist, fst, model, alpha, out) -> int:
+def _track_kernel(symbols, t, xyz, ist, fst, model, alpha, out) -> int:
     """Per symbol: its window features, emissions and one forward step; the posterior after
     symbol k into ``out[k]``, ``alpha`` holds the latest. 0, or -1 on bad shapes."""
     b = ist[_I_BASE] if ist.shape[0] > _I_BASE else 0
-    if not _window_ok(symbols, t, ist, fst, 4 * b + 6) or not _hmm_ok(4 * b + 6, model, alpha, out, symbols.shape[0]):
+    w = 4 * b + 6 + _N_GEO
+    if not _window_ok(symbols, t, xyz, ist, fst, w) or not _hmm_ok(w, model, alpha, out, symbols.shape[0]):
         return -1
     z = np.empty(alpha.shape[0])
-    row = fst[4 * b :]
+    row = fst[4 * b : 4 * b + w]
     for k in range(symbols.shape[0]):
-        _feature_step(symbols[k], t[k], ist, fst, row)
+        _feature_step(symbols[k], t[k], xyz[k], ist, fst, row)
         _forward_step(row, model, alpha, z, ist[_I_N] == 1)
         out[k, :] = alpha
     return 0
 
 
 class WindowFeatures:
-    """Per-symbol features for online behavior, as symbols arrive (``width = 4 * base + 6`` columns):
+    """Per-symbol features for online behavior, as symbols arrive (``width = 4 * base + 15`` columns):
     the symbol frequencies of the last ``window // 3`` (at least 2), ``window`` and ``4 * window``
     symbols and of the whole run so far; log(1 + symbols so far) (path, in unit steps) and
     log(1 + seconds since the first symbol); then the pace, log(1 ms + seconds per symbol) over the
     last 1, ``window // 3``, ``window`` and ``4 * window`` symbols (how fast the robot moves, in
-    unit steps, and whether it paused: pauses often separate behaviors).
+    unit steps, and whether it paused: pauses often separate behaviors); then the geometry (world
+    frame, from the position of the sample that completed each symbol): the position relative to
+    the first symbol's in unit steps of ``step`` metres, squashed (sign * log1p), logger jumps
+    bridged, and the direction of the motion over the last ``window // 3`` and ``window`` symbols
+    (unit vectors; up and down tell a descent from a lift, which the grammar cannot). Without
+    positions (``xyz=None``) the geometry columns are 0.
 
-    ``push(symbol, t_ns)`` gives one row, ``chunk(symbols, t_ns)`` a row per symbol; both run one
-    compiled sequential kernel, so any chunking gives the same bits, and training
+    ``push(symbol, t_ns, xyz)`` gives one row, ``chunk(symbols, t_ns, xyz)`` a row per symbol; both
+    run one compiled sequential kernel, so any chunking gives the same bits, and training
     (``window_features``) sees exactly what the live classifier sees.
     """
 
-    def __init__(self, base: int, window: int):
-        self.base, self.window = int(base), int(window)
-        if self.base < 1 or self.window < 1:
-            raise InputError(f"window features need base >= 1 and window >= 1, not {base} and {window}")
+    def __init__(self, base: int, window: int, step: float = 1.0):
+        self.base, self.window, self.step = int(base), int(window), float(step)
+        if self.base < 1 or self.window < 1 or not (self.step > 0 and math.isfinite(self.step)):
+            raise InputError(
+                f"window features need base >= 1, window >= 1 and a positive step, not {base}, {window} and {step}"
+            )
         ring = 4 * self.window + 1
         sizes = [1, max(2, self.window // 3), self.window, 4 * self.window]
         self._ist = np.zeros(_I_HEAD + 2 * ring, dtype=np.int64)
         self._ist[:_I_N] = [self.base, ring, *sizes]
-        self._fst = np.zeros(8 * self.base + 6)
+        self._fst = np.zeros(4 * self.base + self.width + _G_STATE + 3 * ring)
+        self._fst[4 * self.base + self.width] = 1.0 / self.step
 
     @property
     def width(self) -> int:
-        return 4 * self.base + 6
+        return _width(self.base)
 
     @property
     def n(self) -> int:
         """Symbols so far."""
         return int(self._ist[_I_N])
 
-    def push(self, symbol: int, t_ns: int) -> np.ndarray:
-        """The row (shape (1, width)) after one more symbol."""
-        return self.chunk(np.array([symbol], dtype=np.int64), np.array([t_ns], dtype=np.int64))
+    def push(self, symbol: int, t_ns: int, xyz=None) -> np.ndarray:
+        """The row (shape (1, width)) after one more symbol (completed at ``xyz``, m)."""
+        pos = None if xyz is None else np.asarray(xyz, dtype=float).reshape(1, 3)
+        return self.chunk(np.array([symbol], dtype=np.int64), np.array([t_ns], dtype=np.int64), pos)
 
-    def chunk(self, symbols: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
-        """A row per symbol (shape (n, width)), as ``push`` would give them one by one."""
+    def chunk(self, symbols: np.ndarray, t_ns: np.ndarray, xyz: np.ndarray | None = None) -> np.ndarray:
+        """A row per symbol (shape (n, width)), as ``push`` would give them one by one; ``xyz``
+        (n, 3): the positions (m) of the samples that completed them."""
         s = np.ascontiguousarray(symbols, dtype=np.int64).reshape(-1)
         t = np.ascontiguousarray(t_ns, dtype=np.int64).reshape(-1)
+        pos = positions(xyz, s.size)
         out = np.zeros((s.size, self.width))
-        if _window_kernel(s, t, self._ist, self._fst, out) != 0:
+        if _window_kernel(s, t, pos, self._ist, self._fst, out) != 0:
             raise EncodingError(
                 f"window features take as many times as symbols, symbols in 0..{self.base - 1}; got {s.size} "
                 f"symbols and {t.size} times"
@@ -346,9 +402,23 @@ class WindowFeatures:
         return out
 
 
-def window_features(symbols: np.ndarray, t_ns: np.ndarray, base: int, window: int) -> np.ndarray:
-    """``WindowFeatures`` rows of a whole grammar (symbol times in int ns). Row k uses symbols 0..k only."""
-    return WindowFeatures(base, window).chunk(np.clip(np.asarray(symbols), 0, base - 1), t_ns)
+def positions(xyz, n: int) -> np.ndarray:
+    """``xyz`` as a C-contiguous float (n, 3) array for the kernels (zeros for None); ``EncodingError``
+    unless it holds n positions."""
+    if xyz is None:
+        return np.zeros((n, 3))
+    pos = np.ascontiguousarray(xyz, dtype=np.float64)
+    if pos.size != 3 * n:
+        raise EncodingError(f"expected the positions (x, y, z) of {n} symbols, got an array of shape {pos.shape}")
+    return pos.reshape(n, 3)
+
+
+def window_features(
+    symbols: np.ndarray, t_ns: np.ndarray, base: int, window: int, xyz: np.ndarray | None = None, step: float = 1.0
+) -> np.ndarray:
+    """``WindowFeatures`` rows of a whole grammar (symbol times in int ns, positions in m, unit step
+    ``step`` m). Row k uses symbols 0..k only."""
+    return WindowFeatures(base, window, step).chunk(np.clip(np.asarray(symbols), 0, base - 1), t_ns, xyz)
 
 
 class BehaviorTracker(_LinearCache):
@@ -389,13 +459,15 @@ class BehaviorTracker(_LinearCache):
         rows overlap from one symbol to the next, so a run of them is far less independent
         evidence than the product of their ratios claims; < 1 keeps a few confidently wrong
         symbols in the middle of a behavior from jumping the filter through the cycle.
+    step : float
+        The grammar's unit step (m): the geometry columns count positions in unit steps.
     """
 
-    FEATURE_SETS = ("local", "full", "compact")  # what ``auto`` chooses from, the first on ties
+    FEATURE_SETS = ("local", "local+geometry", "compact")  # what ``auto`` chooses from, the first on ties
     POWERS = (0.5, 1.0)  # the emission powers ``auto`` chooses from
     HOLD = 0.01  # the published behavior leaves the learned transitions only when they hold less than this
     WINDOWS = (12, 8, 4)  # the windows (symbols) ``auto`` chooses from, the first on ties
-    LAYOUT = 2  # version of the WindowFeatures columns; a model with another layout must be retrained
+    LAYOUT = 3  # version of the WindowFeatures columns; a model with another layout must be retrained
 
     def __init__(
         self,
@@ -406,6 +478,7 @@ class BehaviorTracker(_LinearCache):
         features: str = "auto",
         boundary: bool = True,
         emission_power: float | str = "auto",
+        step: float = 1.0,
     ):
         self.base = base
         self.window = window
@@ -414,13 +487,15 @@ class BehaviorTracker(_LinearCache):
         self.features = features
         self.boundary = boundary
         self.emission_power = emission_power
+        self.step = step
 
     def _columns(self, name: str) -> np.ndarray:
         """``WindowFeatures`` columns of a feature set. ``compact``: the last ``window`` symbols'
         frequencies, symbols and seconds so far, the pace; ``local``: also the shorter and the
         longer window (nothing about the whole run, which misleads on cyclic tasks); ``full``: the
         three windows but the shortest, the whole run, symbols and seconds so far (no pace);
-        ``all``: every column."""
+        ``all``: every column. ``<set>+geometry``: also the position from the run's first symbol
+        and the two directions of motion; ``<set>+directions``: the directions only."""
         b = self.base
         windows = {"short": np.arange(b), "mid": np.arange(b, 2 * b), "long": np.arange(2 * b, 3 * b)}
         run, so_far, pace = np.arange(3 * b, 4 * b), np.array([4 * b, 4 * b + 1]), np.arange(4 * b + 2, 4 * b + 6)
@@ -428,14 +503,22 @@ class BehaviorTracker(_LinearCache):
             "compact": [windows["mid"], so_far, pace],
             "local": [windows["short"], windows["mid"], windows["long"], so_far, pace],
             "full": [windows["mid"], windows["long"], run, so_far],
-            "all": [np.arange(4 * b + 6)],
+            "all": [np.arange(_width(b))],
         }
-        if name not in sets:
-            raise InputError(f"features must be 'auto' or one of {', '.join(sets)}, not {name!r}")
-        return np.concatenate(sets[name])
+        extras = {
+            "": [],
+            "geometry": [np.arange(4 * b + 6, 4 * b + 15)],
+            "directions": [np.arange(4 * b + 9, 4 * b + 15)],
+        }
+        grammar, _, extra = name.partition("+")
+        if grammar not in sets or extra not in extras or (extra and grammar == "all"):
+            known = ", ".join([*sets, *(f"{g}+{e}" for g in sets if g != "all" for e in extras if e)])
+            raise InputError(f"features must be 'auto' or one of {known}, not {name!r}")
+        return np.concatenate(sets[grammar] + extras[extra])
 
-    def fit(self, sequences: Sequence[tuple[np.ndarray, np.ndarray]], labels: Sequence[np.ndarray]):
-        """``sequences``: (symbols, their times in int ns) per run; ``labels``: the true behavior of
+    def fit(self, sequences: Sequence[tuple[np.ndarray, ...]], labels: Sequence[np.ndarray]):
+        """``sequences``: (symbols, their times in int ns[, the positions (n, 3) in m of the samples
+        that completed them]) per run; ``labels``: the true behavior of
         every symbol (``""`` before the first transition: not learned from). With ``window="auto"``
         and ``features="auto"`` the window of ``WINDOWS`` and the feature set of ``FEATURE_SETS``
         that track held-out training runs best (up to 6 folds over runs, from 4 runs on; fewer runs:
@@ -465,7 +548,12 @@ class BehaviorTracker(_LinearCache):
     def _window_runs(self, pairs, window: int) -> list[tuple[np.ndarray, np.ndarray]]:
         """(``WindowFeatures`` rows, labels) per run, the symbols before the first transition left
         out (unknown: not learned from)."""
-        runs = [(window_features(s, t, self.base, window)[lab != ""], lab[lab != ""]) for (s, t), lab in pairs]
+        xyz = [seq[2] if len(seq) > 2 else None for seq, _ in pairs]
+        runs = [
+            (window_features(seq[0], seq[1], self.base, window, pos, self.step), lab)
+            for (seq, lab), pos in zip(pairs, xyz, strict=True)
+        ]
+        runs = [(X[lab != ""], lab[lab != ""]) for X, lab in runs]
         return [(X, lab) for X, lab in runs if len(lab)]
 
     @property
@@ -494,7 +582,9 @@ class BehaviorTracker(_LinearCache):
             test = [r for i, r in enumerate(runs) if i % folds == fold]
             if not {b for _, lab in train for b in lab.tolist()} >= set(states):
                 continue
-            probe = BehaviorTracker(self.base, window or self.window, self.C, self.smoothing, name, self.boundary)
+            probe = BehaviorTracker(
+                self.base, window or self.window, self.C, self.smoothing, name, self.boundary, step=self.step
+            )
             probe._fit_runs(train, states, probe._columns(name))
             row = []
             for power in powers:
@@ -589,7 +679,7 @@ class BehaviorTracker(_LinearCache):
             return cached
         if getattr(self, "layout_", 1) != self.LAYOUT:
             raise ModelError("this behavior model was trained with older window features: retrain it (pagstream train)")
-        k, width = len(self.states_), 4 * int(self.base) + 6
+        k, width = len(self.states_), _width(int(self.base))
         lin = np.zeros((k, width + 2))
         lin[:, 0] = self.prior_
         if self.clf_ is not None:
@@ -621,19 +711,19 @@ class BehaviorTracker(_LinearCache):
         rows = np.ascontiguousarray(feats, dtype=float)
         out = np.empty((rows.shape[0], len(self.states_)))
         if _filter_kernel(rows, model, alpha, first, out) != 0:
-            raise ModelError(f"behavior tracker: feature rows of width {rows.shape[1]}, not {4 * self.base + 6}")
+            raise ModelError(f"behavior tracker: feature rows of width {rows.shape[1]}, not {_width(self.base)}")
         return out
 
-    def track(self, window: WindowFeatures, symbols: np.ndarray, t_ns: np.ndarray, alpha: np.ndarray, out=None):
-        """Symbols (int64) into ``window`` and the filter at once: the posterior after each, shape
-        (n, states), into ``out`` when given; ``alpha`` (the previous posterior, anything before the
-        first symbol) is updated in place."""
+    def track(self, window: WindowFeatures, symbols: np.ndarray, t_ns: np.ndarray, xyz, alpha: np.ndarray, out=None):
+        """Symbols (int64) completed at positions ``xyz`` (float (n, 3), m) into ``window`` and the
+        filter at once: the posterior after each, shape (n, states), into ``out`` when given;
+        ``alpha`` (the previous posterior, anything before the first symbol) is updated in place."""
         model = self.__dict__.get("_linear_cache")
         if model is None:
             model = self.kernel_parts()
         if out is None:
             out = np.empty((symbols.shape[0], len(self.states_)))
-        if _track_kernel(symbols, t_ns, window._ist, window._fst, model, alpha, out) != 0:
+        if _track_kernel(symbols, t_ns, xyz, window._ist, window._fst, model, alpha, out) != 0:
             raise EncodingError(f"symbols must lie in 0..{window.base - 1} (the model's alphabet), one time each")
         return out
 
@@ -695,15 +785,16 @@ def sigmoid(z: float) -> float:
 
 
 class RollingClassifier:
-    """Streaming behavior and outcome: ``push(symbols, t_ns)`` after symbols arrive, ``flush()`` at the end.
+    """Streaming behavior and outcome: ``push(symbols, t_ns, xyz)`` after symbols arrive, ``flush()`` at the end.
 
-    ``push`` takes one symbol (ints) or a chunk (1D arrays) and returns one ``Annotation`` per
-    symbol; any chunking gives the same annotations, bit for bit. Memory per run is bounded by
-    ``max_symbols`` (the grammar so far, kept for the outcome) and the window; the transition
-    stream is never used. ``flush`` returns the final annotation, whose outcome is the whole-run
-    model's prediction, and resets the state for the next run. ``annotate`` is the batch function:
-    one push of every symbol, then flush. Either part may be absent: without a tracker the
-    annotations carry no behavior (``""``, no scores), without an outcome model no outcome (``""``).
+    ``push`` takes one symbol (ints, and the position of the sample that completed it) or a chunk
+    (1D arrays, positions (n, 3)) and returns one ``Annotation`` per symbol; any chunking gives the
+    same annotations, bit for bit. Memory per run is bounded by ``max_symbols`` (the grammar so
+    far, kept for the outcome) and the window; the transition stream is never used. ``flush``
+    returns the final annotation, whose outcome is the whole-run model's prediction, and resets
+    the state for the next run. ``annotate`` is the batch function: one push of every symbol, then
+    flush. Either part may be absent: without a tracker the annotations carry no behavior (``""``,
+    no scores), without an outcome model no outcome (``""``).
     An annotation's behavior is ``BehaviorTracker.publish``'s, its scores the tracker's posterior.
 
     Parameters
@@ -758,9 +849,11 @@ class RollingClassifier:
 
     def _reset(self) -> None:
         self._one_s, self._one_t = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)  # a push of one
+        self._one_xyz = np.zeros((1, 3))
         self._one_out = np.zeros((1, len(self.tracker.states_) if self.tracker is not None else 1))
         self._symbols: list[int] = []
-        self._window = WindowFeatures(self.base, self.tracker.window_size) if self.tracker is not None else None
+        tr = self.tracker
+        self._window = WindowFeatures(self.base, tr.window_size, getattr(tr, "step", 1.0)) if tr is not None else None
         self._t0: int | None = None
         self._t_last: int | None = None
         self._alpha = np.zeros(len(self.tracker.states_)) if self.tracker is not None else None
@@ -771,11 +864,12 @@ class RollingClassifier:
         self._phases = self.scorer.phase_counts() if self.scorer is not None else None
         self._last: Annotation | None = None
 
-    def push(self, symbols, t_ns) -> list[Annotation]:
-        """Annotate after one symbol (an int of the DCC alphabet) completed at ``t_ns`` (int ns), or
-        after each symbol of a chunk (1D arrays of symbols and times)."""
+    def push(self, symbols, t_ns, xyz=None) -> list[Annotation]:
+        """Annotate after one symbol (an int of the DCC alphabet) completed at ``t_ns`` (int ns) at
+        position ``xyz`` (3 floats, m), or after each symbol of a chunk (1D arrays of symbols and
+        times, positions (n, 3)). Without positions the tracker's geometry columns are 0."""
         if isinstance(symbols, (int, np.integer)) or np.ndim(symbols) == 0:
-            return [self._push_one(int(symbols), int(t_ns))]
+            return [self._push_one(int(symbols), int(t_ns), xyz)]
         else:
             s_arr = np.ascontiguousarray(symbols, dtype=np.int64).reshape(-1)
             t_arr = np.ascontiguousarray(t_ns, dtype=np.int64).reshape(-1)
@@ -788,7 +882,9 @@ class RollingClassifier:
             raise EncodingError(f"symbols must lie in 0..{self.base - 1} (the model's alphabet)")
         if self._t0 is None:
             self._t0 = times[0]
-        alphas = None if self.tracker is None else self.tracker.track(self._window, s_arr, t_arr, self._alpha).tolist()
+        alphas = None
+        if self.tracker is not None:
+            alphas = self.tracker.track(self._window, s_arr, t_arr, positions(xyz, s_arr.size), self._alpha).tolist()
         out = []
         for k, sym in enumerate(syms):
             if alphas is not None:
@@ -800,7 +896,7 @@ class RollingClassifier:
         self._last = out[-1]
         return out
 
-    def _push_one(self, symbol: int, t_ns: int) -> Annotation:
+    def _push_one(self, symbol: int, t_ns: int, xyz=None) -> Annotation:
         """``push`` of one symbol without building arrays (the live path): the same kernel, the same bits."""
         if not 0 <= symbol < self.base:
             raise EncodingError(f"symbols must lie in 0..{self.base - 1} (the model's alphabet)")
@@ -808,7 +904,8 @@ class RollingClassifier:
             self._t0 = t_ns
         if self.tracker is not None:
             self._one_s[0], self._one_t[0] = symbol, t_ns
-            post = self.tracker.track(self._window, self._one_s, self._one_t, self._alpha, self._one_out)
+            self._one_xyz[0] = (0.0, 0.0, 0.0) if xyz is None else xyz
+            post = self.tracker.track(self._window, self._one_s, self._one_t, self._one_xyz, self._alpha, self._one_out)
             self._posterior = post[0].tolist()
             self._shown = self.tracker.publish(self._shown, self._posterior)
         self._add_symbol(symbol)
@@ -892,6 +989,6 @@ class RollingClassifier:
         self._reset()
         return [] if out is None else [out]
 
-    def annotate(self, symbols, t_ns, end_ns: int | None = None) -> list[Annotation]:
+    def annotate(self, symbols, t_ns, end_ns: int | None = None, xyz=None) -> list[Annotation]:
         """The batch function: an annotation per symbol, then the final one (one push, then flush)."""
-        return [*self.push(symbols, t_ns), *self.flush(end_ns)]
+        return [*self.push(symbols, t_ns, xyz), *self.flush(end_ns)]

@@ -276,16 +276,23 @@ class RobotPipeline:
             else:
                 self.kind.push(t, xyz, quat)
         g = self._enc.push(t, xyz)
-        return self._symbols(g) if g.symbol.size else []
+        if not g.symbol.size:
+            return []
+        if self.classifier is None:
+            return self._symbols(g, None)
+        first = self._sample - (1 if np.ndim(t) == 0 else len(t))  # the run's index of xyz's first pose
+        pos = np.asarray(xyz, np.float64).reshape(-1, 3)[g.sample - first]  # where each symbol completed (a copy)
+        return self._symbols(g, pos)
 
-    def _symbols(self, g) -> list[Event]:
-        """Symbol (and annotation) events. The encoder sees exactly the accepted poses of the run,
-        so its sample index is the run's."""
+    def _symbols(self, g, pos) -> list[Event]:
+        """Symbol (and annotation) events; ``pos`` (n, 3): the positions of the samples that
+        completed the symbols (for the classifier). The encoder sees exactly the accepted poses of
+        the run, so its sample index is the run's."""
         out: list[Event] = []
         samples = g.sample.tolist()
         if self.defer:  # the encoder's arrays are views of a block it reuses: copies
-            self._deferred.append(Grammar(g.symbol.copy(), g.sample.copy(), g.time.copy()))
-        anns = self._annotate(g, samples) if self.classifier is not None and not self.defer else None
+            self._deferred.append((Grammar(g.symbol.copy(), g.sample.copy(), g.time.copy()), pos))
+        anns = self._annotate(g, pos, samples) if self.classifier is not None and not self.defer else None
         for k, (s, t, sample) in enumerate(zip(g.symbol.tolist(), g.time.tolist(), samples, strict=True)):
             out.append(Event(sample, Symbol(t, self.symbols, s, self._name, self.base)))
             self.symbols += 1
@@ -293,8 +300,8 @@ class RobotPipeline:
                 out.append(Event(sample, anns[k]))
         return out
 
-    def _annotate(self, g, samples: list[int]) -> list:
-        anns = self.classifier.push(g.symbol, g.time)
+    def _annotate(self, g, pos, samples: list[int]) -> list:
+        anns = self.classifier.push(g.symbol, g.time, pos)
         if self.kind is not None and anns:  # kind hook
             anns = self.kind.annotate(anns, samples, g.symbol.tolist())
         return anns
@@ -303,15 +310,15 @@ class RobotPipeline:
         """The annotation events of the symbols ``push`` returned without them (``defer``), in order."""
         out: list[Event] = []
         deferred, self._deferred = self._deferred, []
-        for g in deferred:
+        for g, pos in deferred:
             samples = g.sample.tolist()
-            out += [Event(s, a) for s, a in zip(samples, self._annotate(g, samples), strict=True)]
+            out += [Event(s, a) for s, a in zip(samples, self._annotate(g, pos, samples), strict=True)]
         return out
 
     @property
     def deferred(self) -> int:
         """Symbols whose annotations ``annotations()`` has still to make."""
-        return sum(g.symbol.size for g in self._deferred)
+        return sum(g.symbol.size for g, _ in self._deferred)
 
     # -- end of a run -----------------------------------------------------------------------
     def flush(self) -> list[Event]:

@@ -167,9 +167,9 @@ def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int) -> Non
     """The online part of a model: the behavior tracker, or the outcome prefix scorer."""
     if model.task == "behavior":
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
-        seqs = [(lr.grammar.symbol, lr.grammar.time) for lr in with_t]
+        seqs = [(lr.grammar.symbol, lr.grammar.time, lr.run.xyz[lr.grammar.sample]) for lr in with_t]
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
-        t = model.tracker = BehaviorTracker(base=base).fit(seqs, labels)
+        t = model.tracker = BehaviorTracker(base=base, step=model.step).fit(seqs, labels)
         boundary = "boundary " + ("on" if t.boundary_ is not None else "off")  # what it chose, for train's report
         model.params["tracker"] = f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}"
     elif model.task == "outcome":

@@ -130,8 +130,10 @@ def test_one_symbol_at_a_time_gives_the_batch_annotations_bit_for_bit(two):
     m = models["behavior"]
     g = run_.encode(m.encoder.lower(), m.base, m.step, max_speed=m.robot_task.max_speed)
     rc = RollingClassifier.from_models(models)
-    one = [a for s, t in zip(g.symbol.tolist(), g.time.tolist(), strict=True) for a in rc.push(s, t)] + rc.flush()
-    assert len(one) == g.symbol.size + 1 and one == rc.annotate(g.symbol, g.time)
+    xyz = run_.xyz[g.sample]  # where each symbol completed (the tracker's geometry columns)
+    one = [a for s, t, p in zip(g.symbol.tolist(), g.time.tolist(), xyz, strict=True) for a in rc.push(s, t, p)]
+    one += rc.flush()
+    assert len(one) == g.symbol.size + 1 and one == rc.annotate(g.symbol, g.time, xyz=xyz)
     assert {a.behavior for a in one} == {"push", "retract"}
 
 
@@ -142,7 +144,7 @@ def test_window_features_are_the_same_bits_for_any_chunking():
     s = rng.integers(0, 19, 300)
     t = np.cumsum(rng.integers(0, 50_000_000, 300)).astype(np.int64) + 1_700_000_000_000_000_000
     whole = WindowFeatures(19, 12).chunk(s, t)
-    assert np.isfinite(whole).all() and whole.shape == (300, 4 * 19 + 6)
+    assert np.isfinite(whole).all() and whole.shape == (300, 4 * 19 + 15)
     for cuts in ([1, 2, 50, 299], sorted(rng.choice(300, 20, replace=False).tolist())):
         wf, parts = WindowFeatures(19, 12), []
         for lo, hi in zip([0, *cuts], [*cuts, 300], strict=True):

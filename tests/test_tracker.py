@@ -1,5 +1,6 @@
 """The online behavior tracker on a cyclic task it has never seen: accuracy on held-out runs, the
-compiled filter against a plain numpy one, chunking, and models saved before its newer parts."""
+compiled filter against a plain numpy one, the geometry columns against a plain numpy reference,
+chunking (with positions, and through the pipeline), and models saved before its newer parts."""
 
 from __future__ import annotations
 
@@ -11,12 +12,14 @@ from hypothesis import strategies as st
 from pagstream.analyzers.evaluate import evaluate_model, label_runs, online_metrics
 from pagstream.analyzers.model_files import load_model, save_model
 from pagstream.classifiers import BehaviorTracker, RollingClassifier, window_features
+from pagstream.pipeline import RobotPipeline, collect
+from pagstream.records import Pose, PoseBatch
 from pagstream.run import behavior_at
 from pagstream.task import Task
 from pagstream.training import expected_fit_warnings, fit_task
 
 from .tasks import pick_and_place
-from .test_stream_checks import CHECK, check_stream, cuts, rolling_case
+from .test_stream_checks import CHECK, StreamCase, check_stream, cuts, rolling_case
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +85,7 @@ def test_the_compiled_filter_is_the_documented_one_and_old_models_filter_as_befo
     model, test = cyclic
     tracker = model.tracker
     g = test[0].grammar
-    X = window_features(g.symbol, g.time, tracker.base, tracker.window_size)
+    X = window_features(g.symbol, g.time, tracker.base, tracker.window_size, test[0].run.xyz[g.sample], tracker.step)
     got = tracker.posteriors(X)
     assert np.allclose(got, _reference(tracker, X), rtol=0, atol=1e-9)
     # a model saved before the boundary, the power and the window choice: the plain HMM of its window
@@ -94,7 +97,7 @@ def test_the_compiled_filter_is_the_documented_one_and_old_models_filter_as_befo
     old.window = tracker.window_size
     plain = old.posteriors(X)
     assert np.allclose(plain, _reference(old, X), rtol=0, atol=1e-9) and not np.allclose(plain, got)
-    anns = RollingClassifier(old).annotate(g.symbol, g.time)
+    anns = RollingClassifier(old).annotate(g.symbol, g.time, xyz=test[0].run.xyz[g.sample])
     assert len(anns) == g.symbol.size + 1
     assert [a.behavior for a in anns[:-1]] == [old.states_[i] for i in plain.argmax(axis=1)]  # published: the likeliest
 
@@ -105,7 +108,9 @@ def test_the_published_behavior_follows_only_learned_transitions_unless_the_filt
     index = {b: i for i, b in enumerate(tracker.states_)}
     moves = unseen = 0
     for lr in test:
-        anns = RollingClassifier.from_models({"behavior": model}).annotate(lr.grammar.symbol, lr.grammar.time)[:-1]
+        g = lr.grammar
+        anns = RollingClassifier.from_models({"behavior": model}).annotate(g.symbol, g.time, xyz=lr.run.xyz[g.sample])
+        anns = anns[:-1]
         for a, b in zip(anns, anns[1:], strict=False):
             i, j = index[a.behavior], index[b.behavior]
             if i != j:
@@ -117,7 +122,8 @@ def test_the_published_behavior_follows_only_learned_transitions_unless_the_filt
             assert b.behavior_scores[b.behavior] >= max(
                 b.behavior_scores[tracker.states_[s]] for s in np.flatnonzero(tracker.seen_[i])
             )
-    assert moves >= 6 * 10 and unseen <= moves // 10  # 2-3 cycles of 5 behaviors per run
+    true_moves = sum(len(lr.run.transitions) - 1 for lr in test)  # 2-3 cycles of 5 behaviors per run
+    assert moves >= true_moves >= 6 * 9 and unseen <= moves // 10
 
 
 @CHECK
@@ -131,12 +137,105 @@ def test_the_tracker_passes_the_stream_check(cyclic, symbols, gaps, cuts):
 def test_a_real_run_pushed_in_chunks_gives_the_batch_annotations_bit_for_bit(cyclic):
     model, test = cyclic
     g = test[1].grammar
+    xyz = test[1].run.xyz[g.sample]
     rc = RollingClassifier.from_models({"behavior": model})
-    batch = rc.annotate(g.symbol, g.time)
+    batch = rc.annotate(g.symbol, g.time, xyz=xyz)
     rng = np.random.default_rng(3)
     bounds = [0, *sorted(rng.choice(np.arange(1, g.symbol.size), 30, replace=False).tolist()), g.symbol.size]
-    got = [a for lo, hi in zip(bounds, bounds[1:], strict=False) for a in rc.push(g.symbol[lo:hi], g.time[lo:hi])]
+    got = [
+        a
+        for lo, hi in zip(bounds, bounds[1:], strict=False)
+        for a in rc.push(g.symbol[lo:hi], g.time[lo:hi], xyz[lo:hi])
+    ]
     got += rc.flush()
     assert got == batch
     truth = behavior_at(g.time, test[1].run.transitions)
     assert {a.behavior for a in got[:-1]} == set(truth.tolist()) - {""}  # every phase is seen
+
+
+def _geometry_reference(xyz: np.ndarray, step: float, window: int) -> np.ndarray:
+    """The geometry columns as documented, in plain numpy: the position from the first symbol's in
+    unit steps (sign * log1p), displacements of more than 4 steps between consecutive symbols left
+    out (a logger jump), then the unit direction of the motion over the last window // 3 (at least
+    2) and the last ``window`` symbols."""
+    d = np.diff(xyz, axis=0, prepend=xyz[:1])
+    d[np.linalg.norm(d, axis=1) / step > 4.0] = 0.0
+    q = np.cumsum(d, axis=0)
+    cols = [np.sign(q) * np.log1p(np.abs(q) / step)]
+    for k in (max(2, window // 3), window):
+        idx = np.maximum(np.arange(len(q)) - k, 0)
+        move = q - q[idx]
+        norm = np.linalg.norm(move, axis=1, keepdims=True)
+        cols.append(np.where(norm / step > 1e-9, move / np.where(norm > 0, norm, 1.0), 0.0))
+    return np.hstack(cols)
+
+
+def test_the_geometry_columns_are_the_documented_ones_with_a_logger_jump_bridged():
+    step, n = 2e-3, 120
+    rng = np.random.default_rng(5)
+    down = np.c_[np.zeros(60), np.zeros(60), -np.arange(60) * step]  # a straight descent, then a lift
+    xyz = np.r_[down, down[::-1] + [0.0, 3 * step, 0.0]] + [0.4, -0.2, 0.9] + rng.normal(0, 1e-4, (n, 3))
+    xyz[80:] += [0.05, 0.0, 0.0]  # the logger jumps 5 cm (25 steps) at symbol 80
+    s = rng.integers(0, 19, n)
+    X = window_features(s, np.arange(n, dtype=np.int64) * 10**7, 19, 12, xyz, step)
+    geo = X[:, 4 * 19 + 6 :]
+    assert geo.shape == (n, 9) and np.allclose(geo, _geometry_reference(xyz, step, 12), rtol=0, atol=1e-12)
+    assert (geo[20:58, 5] < -0.99).all() and (geo[70:115, 5] > 0.99).all()  # down, then up, in world z
+    assert abs(geo[-1, 2]) < np.log1p(4.0)  # back near the start height: the jump added nothing
+    assert (window_features(s, np.arange(n) * 10**7, 19, 12)[:, 4 * 19 + 6 :] == 0).all()  # no positions: 0
+
+
+@CHECK
+@given(
+    symbols=st.lists(st.integers(1, 18), min_size=1, max_size=150),
+    seed=st.integers(0, 2**32 - 1),
+    cuts=cuts,
+)
+def test_the_tracker_with_positions_passes_the_stream_check(cyclic, symbols, seed, cuts):
+    s = np.array(symbols, dtype=np.int64)
+    t = np.cumsum(np.random.default_rng(seed).integers(1, 10**8, s.size)).astype(np.int64)
+    xyz = np.cumsum(np.random.default_rng(seed).normal(0, cyclic[0].step, (s.size, 3)), axis=0)
+    xyz[s.size // 2 :] += 0.3  # a jump
+    models = {"behavior": cyclic[0]}
+
+    def batch(d):
+        out = RollingClassifier.from_models(models).annotate(*d[:2], xyz=d[2])
+        return out[:-1], out[-1:]
+
+    case = StreamCase(
+        make=lambda: RollingClassifier.from_models(models),
+        feed=lambda rc, d: rc.push(*d) if len(d[0]) > 1 else rc.push(int(d[0][0]), int(d[1][0]), d[2][0]),
+        end=lambda rc: rc.flush(),
+        batch=batch,
+        take=lambda d, lo, hi: (d[0][lo:hi], d[1][lo:hi], d[2][lo:hi]),
+        norm=list,
+    )
+    check_stream(case, (s, t, xyz), s.size, cuts)
+
+
+def test_the_pipeline_gives_the_tracker_where_each_symbol_completed_however_the_poses_come(cyclic):
+    model, test = cyclic
+    assert "+" in model.tracker.features_  # this task's world-frame motion helps: the geometry is chosen
+    run = test[2].run
+    g = test[2].grammar
+    rc = RollingClassifier.from_models({"behavior": model})
+    direct = rc.annotate(g.symbol, g.time, xyz=run.xyz[g.sample])
+    assert direct != rc.annotate(g.symbol, g.time)  # the positions matter to this model
+    pipe = RobotPipeline(model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed)
+    batch = collect(pipe.push(PoseBatch(run.t, run.xyz)) + pipe.flush())
+    assert batch.grammar.symbol.tolist() == g.symbol.tolist()
+    rng = np.random.default_rng(1)
+    bounds = [0, *sorted(rng.choice(np.arange(1, run.t.size), 40, replace=False).tolist()), run.t.size]
+    for defer in (False, True):
+        pipe = RobotPipeline(
+            model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed, classifier=rc,
+            defer_annotations=defer,
+        )  # fmt: skip
+        events = []
+        for lo, hi in zip(bounds, bounds[1:], strict=False):
+            if hi - lo == 1:
+                events += pipe.push(Pose(int(run.t[lo]), tuple(run.xyz[lo]), (0.0, 0.0, 0.0, 1.0)))
+            else:
+                events += pipe.push(PoseBatch(run.t[lo:hi], run.xyz[lo:hi]))
+        res = collect(events + pipe.flush())
+        assert res.annotations == direct[:-1], defer
