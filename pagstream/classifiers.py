@@ -422,7 +422,8 @@ def window_features(
 
 
 class BehaviorTracker(_LinearCache):
-    """Online behavior from the grammar alone: a window classifier filtered by a hidden Markov model.
+    """Online behavior from the grammar (and where its symbols completed): a window classifier
+    filtered by a hidden Markov model.
 
     The states are the task's behaviors, named as in the training transitions; which behavior
     follows which, and how long each lasts, is learned from the training runs (symbol-level
@@ -444,9 +445,12 @@ class BehaviorTracker(_LinearCache):
         Inverse regularisation of the window classifier (logistic regression).
     smoothing : float
         Probability mass of every transition never seen in training (relative to a row's counts).
-    features : {"auto", "compact", "local", "full", "all"}
+    features : {"auto", "compact", "local", "full", "all", "<set>+geometry", "<set>+directions"}
         Window features the classifier uses (see ``_columns``); ``auto`` chooses one of
-        ``FEATURE_SETS`` on the training runs.
+        ``FEATURE_SETS`` on the training runs: the grammar-only sets, and ``local+geometry`` (also
+        the position from the run's start and the world-frame direction of motion), which tells a
+        straight descent from a straight lift but is chosen only when it tracks held-out training
+        runs better (runs placed or turned at random get a grammar-only set).
     boundary : bool
         Also learn where behaviors start (a logistic regression on the same columns: is this symbol
         the first of a new behavior?) and scale each state's chance of leaving by that
