@@ -39,9 +39,9 @@ def test_the_tracker_follows_a_cyclic_task_on_held_out_runs(cyclic):
     model, test = cyclic
     on = online_metrics({"behavior": model}, test)
     assert on["runs"] == 6 and on["threshold"] is None
-    # measured 89.8% (README; 89.2% publishing the likeliest state); 85.1% with the plain HMM, whose
-    # window classifier jumped through the cycle in the middle of the long reach and carry arcs
-    assert on["frame_accuracy_all"] >= 0.87
+    # measured 91.6% with the geometry columns (README), 89.8% without them; 85.1% with the plain HMM,
+    # whose window classifier jumped through the cycle in the middle of the long reach and carry arcs
+    assert on["frame_accuracy_all"] >= 0.905
     assert model.tracker.boundary_ is not None and model.tracker.emission_power_ in BehaviorTracker.POWERS
 
 
