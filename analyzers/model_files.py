@@ -384,6 +384,11 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         raise ModelError(f"{name}: the estimators do not match the hash in meta.json (file modified); refusing to load")
     payload = _load_estimators(blob, name)
     _check_classes(meta["classes"], payload, name)
+    if payload.get("tracker") is not None:  # a tracker of an older feature layout: refused here, not per symbol
+        try:
+            payload["tracker"].kernel_parts()
+        except ModelError as e:
+            raise ModelError(f"{name}: {e}") from None
     return TaskModel(
         task=meta["task"],
         encoder=meta["encoder"],

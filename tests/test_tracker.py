@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from pagstream.analyzers.evaluate import evaluate_model, label_runs, online_metrics
 from pagstream.analyzers.model_files import load_model, save_model
 from pagstream.classifiers import BehaviorTracker, RollingClassifier, window_features
+from pagstream.errors import ModelError
 from pagstream.pipeline import RobotPipeline, collect
 from pagstream.records import Pose, PoseBatch
 from pagstream.run import behavior_at
@@ -239,3 +240,14 @@ def test_the_pipeline_gives_the_tracker_where_each_symbol_completed_however_the_
                 events += pipe.push(PoseBatch(run.t[lo:hi], run.xyz[lo:hi]))
         res = collect(events + pipe.flush())
         assert res.annotations == direct[:-1], defer
+
+
+def test_a_behavior_model_of_the_older_feature_layout_is_refused_when_loaded_in_one_line(cyclic, tmp_path):
+    save_model(cyclic[0], tmp_path / "new.pagmodel")
+    old = load_model(tmp_path / "new.pagmodel")
+    old.tracker.layout_ = BehaviorTracker.LAYOUT - 1  # as saved before the geometry columns
+    old.tracker.__dict__.pop("_linear_cache", None)
+    save_model(old, tmp_path / "old.pagmodel")
+    with pytest.raises(ModelError, match=r"old\.pagmodel: .*older window features: retrain it") as err:
+        load_model(tmp_path / "old.pagmodel")
+    assert "\n" not in str(err.value)
