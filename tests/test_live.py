@@ -17,7 +17,7 @@ from pagstream.recorders.zenoh_io import reliable_publisher, wait_matching, zeno
 from .conftest import RECORDINGS
 from .proc import finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
 
-ROBOTS_AGAIN = 8  # robots replayed again and again into one analyzer
+ROBOTS_AGAIN = 20  # robots replayed again and again into one analyzer, their runs ending together
 FOUR = [
     RECORDINGS / "20121127-HIROSA-S-02.mcap",
     RECORDINGS / "20160930-HIRO_ERROR-06.mcap",
@@ -374,15 +374,14 @@ def test_annotations_made_later_are_the_ones_made_at_once():
         assert by_stream(outs) == one and an.totals() == totals, seed
 
 
-def test_runs_replayed_again_into_one_analyzer_each_get_their_final_annotation():
-    """The bench's rounds, over real zenoh: the same robots replayed three times at full speed into
-    one analyzer (each replay's clocks start at 0 again), whose runs' ends wait with the
-    annotations (the zenoh intake's mode). Every round every robot's run ends with one final
-    annotation before the next round starts, so no pose of a later round is refused as backwards
-    and every run is counted."""
+def test_runs_ending_together_each_get_their_final_annotation_and_the_next_runs_are_taken():
+    """The bench's paced rounds, over real zenoh: 20 robots replaying one recording, so their runs
+    end within 5 ms of each other (their ends wait with the annotations, the zenoh intake's mode),
+    twice per replay (the next run's poses right behind the end), and the replay three times into one
+    analyzer (each replay's clocks start again). Every run gets one final annotation before the
+    next replay starts, so no pose of a later run is refused as backwards and every run is counted."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    recs = sorted(RECORDINGS.glob("*.mcap"))[:ROBOTS_AGAIN]
     an = start("analyze", "--listen", ep, "--idle", "600")
     finals: list[str] = []
     try:
@@ -393,20 +392,21 @@ def test_runs_replayed_again_into_one_analyzer_each_get_their_final_annotation()
                 lambda smp: finals.append(str(smp.key_expr)) if b'"final"' in smp.payload.to_bytes() else None,
             )
             time.sleep(0.5)
-            for round_ in range(1, 4):
-                rep = run("replay", *map(str, recs), "--rate", "0", "--expect", "1", "--connect", ep, "--json")
+            for round_, rate in enumerate(("4", "0", "4"), 1):
+                args = ["--robot", "r", "--rate", rate, "--loop", "2", "--stagger", "0.005", "--expect", "1"]
+                rep = run("replay", *[str(FOUR[2])] * ROBOTS_AGAIN, *args, "--connect", ep, "--json")
                 assert rep.returncode == 0, rep.stderr
                 deadline = time.monotonic() + 30
-                while len(finals) < ROBOTS_AGAIN * round_ and time.monotonic() < deadline:
+                while len(finals) < 2 * ROBOTS_AGAIN * round_ and time.monotonic() < deadline:
                     time.sleep(0.05)
-                assert len(finals) == ROBOTS_AGAIN * round_, f"round {round_}: {len(finals)} final annotations"
+                assert len(finals) == 2 * ROBOTS_AGAIN * round_, f"replay {round_}: {len(finals)} final annotations"
             sub.undeclare()
     finally:
         code, out, err = finish(an)
     assert code == 0, err
-    assert collections.Counter(finals) == {f"pag/robot-{i}/annotation": 3 for i in range(ROBOTS_AGAIN)}
+    assert collections.Counter(finals) == {f"pag/r-{i}/annotation": 6 for i in range(ROBOTS_AGAIN)}
     totals = last_json(out)["stats"]["totals"]
-    assert totals["runs"] == 3 * ROBOTS_AGAIN and totals["lost"] == 0 and totals["faults"] == {}, totals
+    assert totals["runs"] == 6 * ROBOTS_AGAIN and totals["lost"] == 0 and totals["faults"] == {}, totals
 
 
 def test_the_intake_gathers_a_trickle_into_bursts_and_loses_nothing():
