@@ -448,3 +448,31 @@ def test_live_tf_chains_at_two_rates_equal_the_bag_rule(tmp_path, base):
     assert [list(p["pose"]["position"].values()) for p in poses] == want.xyz.tolist()
     assert [list(p["pose"]["orientation"].values()) for p in poses] == want.quat.tolist()
     assert [f[1] for f in faults] == ["tf chain unknown"]  # the link1 stamp before tool0's first transform
+
+
+def test_live_tf_chain_skips_are_counted_in_the_analyzers_faults_one_per_pose_time(tmp_path):
+    """``analyze --ros2`` on a TF tree whose tool link starts late (its first four transforms not
+    received): every pose time the chain could not give (each link1 stamp before tool0's first
+    transform) is one ``tf chain unknown`` in the analyzer's fault counters and its stats, like
+    every other skipped input."""
+    from pagstream.analyzers.live import Analyzer
+
+    from .test_ros_inputs import LINK1_T, LOG_DELAY, TOOL_T
+    from .test_ros_inputs import write_tf_bag as write_tree_bag
+
+    bag = tmp_path / "tree.mcap"
+    write_tree_bag(bag, behavior=False)
+    lost = {int(t) + LOG_DELAY for t in TOOL_T[:4]}
+    an = Analyzer()
+    src = rz.Ros2Input(pose_topic="/tf", frame="tool0", base_frame="base_link", fault=an.fault, delivery=an.delivery)
+    with open(bag, "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(log_time_order=True):
+            if m.log_time in lost:
+                continue
+            key = rz.topic_key(0, ch.topic, "tf2_msgs/msg/TFMessage")
+            an.handle_many([(k, d, t, None) for k, d, t in src.sample(key, bytes(m.data), None, now_ns=m.log_time)])
+    an.close()
+    skipped = int((LINK1_T < TOOL_T[4]).sum())
+    assert skipped == 11
+    assert an.totals()["faults"] == {"tf chain unknown": skipped}
+    assert an.stats()["faults"] == {"ros2": {"tf chain unknown": skipped}}
