@@ -56,6 +56,10 @@ GATHER_S = 0.0005
 """Seconds the intake waits for more samples when a wake-up finds only a few (``zenoh_io.drain``)."""
 MAX_LATER = 128
 """Most symbols whose annotations may wait (``defer_annotations``) before ``handle_many`` makes them."""
+FIT_MAX_POSES = 20_000
+"""Most poses of a robot's first run kept for the models' fit check (``fit_check``; a longer run is
+checked on these), for at most ``FIT_MAX_ROBOTS`` robots at once (others: on a later run)."""
+FIT_MAX_ROBOTS = 64
 _SEQ = struct.Struct("<qQQ")  # replay's attachment: send time ns, sequence number, sender id
 _COUNTERS = ("runs", "poses", "symbols", "jumps")
 
@@ -86,6 +90,14 @@ class Analyzer:
         and before the robot's next message other than a pose or transition (the same
         annotations, later). The zenoh intake does; ``handle`` callers need not.
 
+    fit_check : bool
+        Check each robot's first run against what the models were trained on once it ends
+        (``Task.mismatches``, as ``review`` and ``analyze --mcap`` do offline: behavior names,
+        sample rate and path length): one warning line per robot that does not fit.
+    strict : bool
+        With ``fit_check``: a robot that does not fit is an error instead (``error``, a
+        ModelError; the zenoh serving loop stops on it, exit 2).
+
     ``resumed`` holds the robots whose current run this analyzer took over mid-run (``--group``):
     their annotations carry ``"resumed": true`` until the run's final one.
     """
@@ -105,6 +117,8 @@ class Analyzer:
         idle: float | None = None,
         accept: Callable[[str], bool] | None = None,
         defer_annotations: bool = False,
+        fit_check: bool = False,
+        strict: bool = False,
     ):
         self.encoder, self.base, self.step, self.max_speed, self.models = encoder, base, step, max_speed, models
         self.emit, self.record, self.sink, self.idle = emit, record, sink, idle
@@ -143,6 +157,11 @@ class Analyzer:
         self._ends: dict[str, tuple[rec.Outcome, Any, int]] = {}  # robot -> its run's end, waiting (defer)
         self._parsers = {s: _parser(rec.RECORDS[s]) for s in rec.INPUT_STREAMS}
         self._kind_reads_wrench = _reads_wrench((models or {}).get("kind"))
+        fits = fit_check and any(getattr(m, "robot_task", None) is not None for m in (models or {}).values())
+        self._fit: dict[str, list] | None = {} if fits else None  # robot -> [times, positions, transitions]
+        self._fitted: set[str] = set()  # robots whose first run was checked
+        self._strict = strict
+        self.error: Exception | None = None  # a robot that did not fit, with ``strict``
 
     # -- faults ---------------------------------------------------------------------------
     def fault(self, robot: str, kind: str, detail: str = "", count: int = 1) -> None:
@@ -325,6 +344,8 @@ class Analyzer:
         that completed it."""
         if robot in self._ends:  # the end of its run before its next run
             self.annotate(robot)
+        if self._fit is not None and robot not in self._fitted:
+            self._keep_for_fit(robot, poses)
         try:
             p = self._pipeline(robot)
             if len(poses) == 1:
@@ -454,6 +475,8 @@ class Analyzer:
                     self.fault(robot, r.kind, r.detail, r.count)
             elif kind is rec.Transition:
                 self._check_behavior(robot, r.behavior)
+                if self._fit is not None and robot in self._fit:
+                    self._fit[robot][2].append((r.t_ns, r.behavior))
                 if sink is not None:
                     sink.log_transition(robot, sample, r.t_ns, r.behavior)
             elif sink is not None and kind is rec.Wrench:
@@ -474,6 +497,8 @@ class Analyzer:
             else:
                 self.sink.log_annotation(robot, sample, a)
         if a.final:
+            if self._fit is not None and robot not in self._fitted:
+                self._check_fit(robot)
             level = "WARNING" if a.outcome == "failure" else "INFO"
             runs = self.robots[robot].runs
             text = f"run {runs} ends: outcome {a.outcome} (p_failure {a.outcome_score:.2f})"
@@ -495,6 +520,47 @@ class Analyzer:
 
     def _log(self, robot: str, t_ns: int, text: str, level: str, log_time: int) -> None:
         self._out(robot, rec.Log(t_ns, text, level), log_time)
+
+    def _keep_for_fit(self, robot: str, poses: list) -> None:
+        """Times and positions of a robot's first run, for ``_check_fit`` (at most ``FIT_MAX_POSES``)."""
+        kept = self._fit.get(robot)
+        if kept is None:
+            if len(self._fit) >= FIT_MAX_ROBOTS:  # bounded: robots come from the network
+                return
+            kept = self._fit[robot] = [[], [], []]
+        room = FIT_MAX_POSES - len(kept[0])
+        for pose, _, _ in poses[: max(room, 0)]:
+            kept[0].append(pose.t_ns)
+            kept[1].append(pose.xyz)
+
+    def _check_fit(self, robot: str) -> None:
+        """A robot's first run against the models' training (``check_fit``): one warning line when it
+        does not fit; with ``strict``, ``error`` is set instead. Never raises."""
+        import numpy as np
+
+        from pagstream.errors import ModelError
+        from pagstream.run import Run
+
+        self._fitted.add(robot)
+        t, xyz, transitions = self._fit.pop(robot, None) or ([], [], [])
+        if len(t) < 2:
+            return
+        run = Run(
+            robot, "live", np.array(t, np.int64), np.array(xyz, np.float64).reshape(-1, 3), transitions=transitions
+        )
+        try:  # as model_files.check_fit, in one line
+            said = [f"the {name} model does not fit: {why}" for name, m in sorted(self.models.items())
+                    if m.robot_task is not None for why in m.robot_task.mismatches([run])]  # fmt: skip
+        except Exception as err:  # a live analyzer never dies on a bad message
+            self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
+            return
+        if not said:
+            return
+        line = f"robot {robot}'s first run: " + "; ".join(said)
+        if self._strict:
+            self.error = self.error or ModelError(line + " (--strict)")
+            return
+        log.warning("%s", line)
 
     def _check_behavior(self, robot: str, name: str) -> None:
         """Warn once per name when a robot's transitions name a behavior the model never saw."""
@@ -538,6 +604,8 @@ class Analyzer:
         ``reason`` is logged (default: silent for ``idle`` s)."""
         self.annotate(robot)  # the symbols sent have their annotations, as without deferring
         self._seen.pop(robot, None)
+        if self._fit is not None:
+            self._fit.pop(robot, None)  # a run that never ended is not checked
         self.resumed.discard(robot)
         self._said.pop(robot, None)
         self._warned_loss.discard(robot)
@@ -746,6 +814,7 @@ def serve(a, models: dict | None, encoding) -> int:
             record=out.record_input, sink=out.sink, robots=a.robots,
             idle=a.idle, accept=group.accept if group else shard_filter(a.shard) if a.shard else None,
             defer_annotations=not a.mcap and not getattr(a, "ros2", False),  # the intake thread makes them when idle
+            fit_check=not a.mcap, strict=bool(getattr(a, "strict", False)),  # --mcap checks the files first
         )  # fmt: skip
         load_kernels()  # before the first pose arrives
         if models and "kind" in models:
@@ -770,6 +839,8 @@ def serve(a, models: dict | None, encoding) -> int:
     if group is not None:
         stats["group"] = group.stats()
     print(json.dumps({"stats": stats}), file=sys.stdout)
+    if an.error is not None:  # --strict: a robot's first run did not fit the models
+        raise an.error
     return 3 if getattr(a, "ros2", False) and stats["totals"].get("lost") else 0  # rmw_zenoh's sequence gaps
 
 
@@ -874,7 +945,7 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
     print(f"analyzing {what} as {analyzer_token_key(zid)}", file=sys.stderr, flush=True)
     t_end = None if a.duration is None else time.monotonic() + a.duration
     last_stats = last_flush = time.monotonic()
-    while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end):
+    while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end) and an.error is None:
         now = time.monotonic()
         with lock:
             an.tick(now)

@@ -442,3 +442,41 @@ def test_the_intake_gathers_a_trickle_into_bursts_and_loses_nothing():
     assert not worker.is_alive()
     assert [i for burst in got for i in burst] == list(range(1000))
     assert len(got) < 500  # gathered: far fewer bursts than samples
+
+
+def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(caplog):
+    """The live analyzer checks each robot's first run against what the models were trained on
+    (``Task.mismatches``, as ``analyze --mcap`` and ``review`` do): a robot whose samples come 20x
+    less often gets one warning line, once (its second run is not checked again), a robot that fits
+    none; with ``--strict`` the analyzer's ``error`` says why (the serving loop stops on it, exit 2)."""
+    import logging
+
+    from pagstream.analyzers.live import Analyzer
+    from pagstream.analyzers.model_files import load_models
+
+    models = load_models()
+    msgs = [m for m in _replayed([FOUR[0]], faults=False, loops=2)]
+    slow = []
+    for key, data, _, att in msgs:
+        stream = key.rsplit("/", 1)[1]
+        if stream == "pose":
+            p = rec.Pose.from_json(rec.loads(data))
+            data = rec.dumps(rec.Pose(p.t_ns * 20, p.xyz, p.quat, p.frame_id).to_json())
+        if stream in ("pose", "outcome"):
+            slow.append((f"pag/slow/{stream}", data, None, None))
+    for strict in (False, True):
+        caplog.clear()
+        an = Analyzer(models=models, defer_annotations=True, fit_check=True, strict=strict)
+        with caplog.at_level(logging.WARNING, logger="pagstream"):
+            for i in range(0, max(len(msgs), len(slow)), 256):
+                an.handle_many(msgs[i : i + 256] + slow[i : i + 256])
+                while an.annotate_some():
+                    pass
+            an.close()
+        lines = [r.getMessage() for r in caplog.records if "does not fit" in r.getMessage()]
+        assert an.totals()["runs"] == 4 and an.totals()["faults"] == {}
+        if strict:
+            assert lines == [] and "robot slow's first run" in str(an.error) and "--strict" in str(an.error)
+        else:
+            assert an.error is None and len(lines) == 1, lines
+            assert lines[0].startswith("robot slow's first run: the ") and "samples come every" in lines[0]
