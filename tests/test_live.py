@@ -455,9 +455,9 @@ def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(ca
     from pagstream.analyzers.model_files import load_models
 
     models = load_models()
-    msgs = [m for m in _replayed([FOUR[0]], faults=False, loops=2)]
+    msgs = _replayed([FOUR[0]], faults=False, loops=2)
     slow = []
-    for key, data, _, att in msgs:
+    for key, data, _, _ in msgs:
         stream = key.rsplit("/", 1)[1]
         if stream == "pose":
             p = rec.Pose.from_json(rec.loads(data))
@@ -480,3 +480,34 @@ def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(ca
         else:
             assert an.error is None and len(lines) == 1, lines
             assert lines[0].startswith("robot slow's first run: the ") and "samples come every" in lines[0]
+
+
+def test_a_message_over_zenohs_size_limit_never_reaches_the_analyzer_and_is_counted_lost(tmp_path):
+    """zenoh drops a message longer than ``transport/link/rx/max_message_size`` (1 GiB by default)
+    before any callback, and the link stays up: the analyzer never sees it, and a sender that
+    numbers its messages (replay's attachments) has it counted as lost, the rest analysed."""
+    from pagstream.recorders.zenoh_io import pack_attachment
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg = {"mode": "peer", "listen": {"endpoints": [ep]}, "scouting": {"multicast": {"enabled": False}},
+           "transport": {"link": {"rx": {"max_message_size": 100_000}}}}  # fmt: skip
+    (tmp_path / "z.json5").write_text(json.dumps(cfg))
+    an = start("analyze", "--zenoh-config", str(tmp_path / "z.json5"))
+    try:
+        wait_line(an, "analyzing")
+        with zenoh.open(zenoh_config(connect=[ep])) as s:
+            pub = reliable_publisher(s, "pag/big/pose")
+            assert wait_matching([pub], 10.0)
+            for i in range(30):
+                data = rec.dumps(rec.Pose(10**9 + i * 5_000_000, (0.001 * i, 0.0, 0.0)).to_json())
+                pub.put(
+                    data[:-1] + b',"pad":"' + b"x" * 200_000 + b'"}' if i == 10 else data,
+                    attachment=pack_attachment(i, 42),
+                )
+            time.sleep(1.0)
+    finally:
+        code, out, err = finish(an)
+    assert code == 0, err
+    totals = last_json(out)["stats"]["totals"]
+    assert (totals["poses"], totals["received"], totals["lost"], totals["faults"]) == (29, 29, 1, {}), totals
+    assert "1 message(s) lost on pag/big/pose (sequence number 11, expected 10)" in err
