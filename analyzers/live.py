@@ -548,9 +548,13 @@ class Analyzer:
         run = Run(
             robot, "live", np.array(t, np.int64), np.array(xyz, np.float64).reshape(-1, 3), transitions=transitions
         )
+        tasks: dict[str, tuple[Any, list[str]]] = {}  # models trained on one task are checked once (~2.5 ms)
+        for name, m in sorted(self.models.items()):
+            if m.robot_task is not None:
+                tasks.setdefault(repr(m.robot_task.to_json()), (m.robot_task, []))[1].append(name)
         try:  # as model_files.check_fit, in one line
-            said = [f"the {name} model does not fit: {why}" for name, m in sorted(self.models.items())
-                    if m.robot_task is not None for why in m.robot_task.mismatches([run])]  # fmt: skip
+            said = [f"the {' and '.join(names)} model{'s do' if len(names) > 1 else ' does'} not fit: {why}"
+                    for task, names in tasks.values() for why in task.mismatches([run])]  # fmt: skip
         except Exception as err:  # a live analyzer never dies on a bad message
             self.fault(robot, "internal error", f"{type(err).__name__}: {err}")
             return

@@ -473,7 +473,7 @@ def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(ca
                 while an.annotate_some():
                     pass
             an.close()
-        lines = [r.getMessage() for r in caplog.records if "does not fit" in r.getMessage()]
+        lines = [r.getMessage() for r in caplog.records if "first run" in r.getMessage()]
         assert an.totals()["runs"] == 4 and an.totals()["faults"] == {}
         if strict:
             assert lines == [] and "robot slow's first run" in str(an.error) and "--strict" in str(an.error)
