@@ -548,7 +548,7 @@ class Analyzer:
         run = Run(
             robot, "live", np.array(t, np.int64), np.array(xyz, np.float64).reshape(-1, 3), transitions=transitions
         )
-        tasks: dict[str, tuple[Any, list[str]]] = {}  # models trained on one task are checked once (~2.5 ms)
+        tasks: dict[str, tuple[Any, list[str]]] = {}  # models trained on one task are checked once (~1.5 ms)
         for name, m in sorted(self.models.items()):
             if m.robot_task is not None:
                 tasks.setdefault(repr(m.robot_task.to_json()), (m.robot_task, []))[1].append(name)
