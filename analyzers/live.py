@@ -551,7 +551,9 @@ class Analyzer:
         tasks: dict[str, tuple[Any, list[str]]] = {}  # models trained on one task are checked once (~1.5 ms)
         for name, m in sorted(self.models.items()):
             if m.robot_task is not None:
-                tasks.setdefault(repr(m.robot_task.to_json()), (m.robot_task, []))[1].append(name)
+                tasks.setdefault(repr(m.robot_task.to_json()), (m.robot_task, []))[1].append(
+                    f"{name} ({m.path})" if m.path else name
+                )
         try:  # as model_files.check_fit, in one line
             said = [f"the {' and '.join(names)} model{'s do' if len(names) > 1 else ' does'} not fit: {why}"
                     for task, names in tasks.values() for why in task.mismatches([run])]  # fmt: skip

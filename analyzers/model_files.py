@@ -404,6 +404,7 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         data_sha256=meta.get("training_data_sha256", ""),
         robot_task=Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None,
         kind_settings=_kind_settings(meta.get("kind_settings"), name),
+        path=name,
     )
 
 
@@ -472,7 +473,7 @@ def check_fit(models: dict[str, TaskModel], runs, *, strict: bool = False) -> li
         if m.robot_task is None:
             continue
         for why in m.robot_task.mismatches(runs):
-            said.append(f"the {name} model does not fit these recordings: {why}")
+            said.append(f"the {name} model{f' ({m.path})' if m.path else ''} does not fit these recordings: {why}")
     if said and strict:
         raise ModelError(said[0] + " (--strict)")
     for line in said:

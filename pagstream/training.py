@@ -69,6 +69,7 @@ class TaskModel:
     data_sha256: str = ""
     robot_task: Task | None = None  # the task the model was trained on: behaviors, scale, rate
     kind_settings: Any = None  # kind: how its features are computed (pagstream.kind.KindSettings)
+    path: str = ""  # the file it was loaded from ("" when fitted in this process); never saved
 
 
 def data_hash(runs: Sequence[LabelledRun]) -> str:

@@ -190,7 +190,8 @@ def test_analyze_checks_the_models_fit_and_strict_refuses_and_a_file_without_pos
     write_task(pick_and_place(1, 4), tmp_path / "runs")
     rec_path = str(next((tmp_path / "runs").glob("*.mcap")))
     r = call("analyze", "--mcap", rec_path, "--model")
-    assert r.returncode == 0 and "the behavior model does not fit these recordings" in r.stderr, r.stderr
+    assert r.returncode == 0 and "the behavior model (" in r.stderr and "does not fit these recordings" in r.stderr
+    assert "behavior.pagmodel) does not fit" in r.stderr, r.stderr  # the file is named
     r = call("analyze", "--mcap", rec_path, "--model", "--strict")
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("pagstream: error:")]
     assert r.returncode == 2 and len(err) == 1 and "(--strict)" in err[0], r.stderr

@@ -480,6 +480,7 @@ def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(ca
         else:
             assert an.error is None and len(lines) == 1, lines
             assert lines[0].startswith("robot slow's first run: the ") and "samples come every" in lines[0]
+            assert "behavior (" in lines[0] and "behavior.pagmodel)" in lines[0], lines[0]  # the files are named
 
 
 def test_a_message_over_zenohs_size_limit_never_reaches_the_analyzer_and_is_counted_lost(tmp_path):
