@@ -146,6 +146,14 @@ class FoxgloveSink:
         self._channels[key] = ch
         return ch
 
+    def withdraw(self, robot: str) -> None:
+        """Unadvertise a robot's channels (the analyzer dropped it): clients see it leave; a robot
+        that comes back is advertised again."""
+        prefix = f"pag/{robot}/"
+        for key in [k for k in self._channels if k.startswith(prefix)]:
+            self._channels.pop(key).close()
+        self._robots.pop(robot, None)
+
     def close(self) -> None:
         """Unadvertise every channel and stop the server (clients see it close)."""
         for ch in self._channels.values():

@@ -119,9 +119,10 @@ class Analyzer:
         defer_annotations: bool = False,
         fit_check: bool = False,
         strict: bool = False,
+        on_evict: Callable[[str], None] | None = None,
     ):
         self.encoder, self.base, self.step, self.max_speed, self.models = encoder, base, step, max_speed, models
-        self.emit, self.record, self.sink, self.idle = emit, record, sink, idle
+        self.emit, self.record, self.sink, self.idle, self.on_evict = emit, record, sink, idle, on_evict
         self._accept = accept
         self._robots_expr = None
         if robots:
@@ -143,8 +144,7 @@ class Analyzer:
         # key -> (sender, next sequence number, received, lost, last seen (monotonic s)); a tuple
         # replaced whole, so the query callback (another thread) always reads a consistent one
         self._ledger: dict[str, tuple[int, int, int, int, float]] = {}
-        self._last_tick = -math.inf
-        self._last_sweep = -math.inf
+        self._last_tick = self._last_sweep = -math.inf
         self._names = dcc_names(p_from_size(base))
         behavior = (models or {}).get("behavior")
         self._known = set(behavior.tracker.states_) if behavior is not None and behavior.tracker else None
@@ -630,6 +630,8 @@ class Analyzer:
         for key in [k for k in self.faults if k[0] == robot]:
             n = self.faults.pop(key)
             self.evicted_faults[key[1]] = self.evicted_faults.get(key[1], 0) + n
+        if self.on_evict is not None:
+            self.on_evict(robot)
         log.info("robot %s: %s, state dropped", robot, reason or f"silent for {self.idle:g} s")
 
     def close(self) -> None:
@@ -783,6 +785,17 @@ class _Outputs:
         if self.foxglove is not None:
             self.foxglove.put(key, data, log_time)
 
+    def forget(self, robot: str) -> None:
+        """A robot the analyzer dropped: its zenoh publishers are undeclared and its Foxglove
+        channels withdrawn (a robot that comes back gets new ones); never raises."""
+        try:
+            if self.publishers is not None:
+                self.publishers.forget(f"pag/{robot}/")
+            if self.foxglove is not None:
+                self.foxglove.withdraw(robot)
+        except Exception as err:  # an output problem must never stop the analyzer
+            log.warning("robot %s: outputs not released (%s: %s)", robot, type(err).__name__, err)
+
     def close(self) -> None:
         for part in (self.writer, self.sink, self.ros2, self.foxglove, self.publishers):
             if part is not None:
@@ -821,6 +834,7 @@ def serve(a, models: dict | None, encoding) -> int:
             idle=a.idle, accept=group.accept if group else shard_filter(a.shard) if a.shard else None,
             defer_annotations=not a.mcap and not getattr(a, "ros2", False),  # the intake thread makes them when idle
             fit_check=not a.mcap, strict=bool(getattr(a, "strict", False)),  # --mcap checks the files first
+            on_evict=out.forget,
         )  # fmt: skip
         load_kernels()  # before the first pose arrives
         if models and "kind" in models:

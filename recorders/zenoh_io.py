@@ -245,6 +245,11 @@ class Publishers:
         pub.put(data, attachment=attachment)
         self.sent += 1
 
+    def forget(self, prefix: str) -> None:
+        """Undeclare the publishers of the keys starting with ``prefix`` (a robot that left)."""
+        for key in [k for k in self._pubs if k.startswith(prefix)]:
+            self._pubs.pop(key).undeclare()
+
     def close(self) -> None:
         for p in self._pubs.values():
             p.undeclare()

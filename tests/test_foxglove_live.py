@@ -107,6 +107,11 @@ def test_a_websocket_client_receives_the_live_channels_as_the_mcap_output_has_th
             m.get("final") for _, m in client.messages.get("/pag/hiro/annotation", [])
         ):
             time.sleep(0.1)
+        hiro = {cid for cid, ch in client.channels.items() if ch["topic"].startswith("/pag/hiro/")}
+        deadline = time.monotonic() + 10  # --idle 1: the robot is dropped a second after its last message
+        while time.monotonic() < deadline and not hiro <= set(client.unadvertised):
+            time.sleep(0.1)
+        withdrawn = hiro <= set(client.unadvertised)
     finally:
         code, _, err = finish(an)
     client._thread.join(5)
@@ -136,6 +141,7 @@ def test_a_websocket_client_receives_the_live_channels_as_the_mcap_output_has_th
         assert live == saved[topic][len(saved[topic]) - len(live) :], topic
     for topic in ("/pag/hiro/grammar", "/pag/hiro/annotation", "/pag/hiro/outcome"):
         assert got.get(topic) == saved[topic], f"{topic}: advertised with the robot's first message, none missed"
+    assert withdrawn, "a robot the analyzer dropped (--idle) has its channels unadvertised"
     assert closed, "the server closes the connection when the analyzer stops"
     assert client.other == [], "no other status or error from the server"
 
