@@ -6,8 +6,9 @@ from __future__ import annotations
 import signal
 import socket
 import subprocess
+import time
 
-__all__ = ["free_port", "stop"]
+__all__ = ["free_port", "stop", "wait_listening"]
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -26,3 +27,16 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout)
+
+
+def wait_listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> bool:
+    """Whether ``proc`` (a process we started) listens on 127.0.0.1:``port`` within ``timeout`` s;
+    False at once when it exits first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return True
+        except OSError:
+            time.sleep(0.05)
+    return False

@@ -11,9 +11,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import socket
 import subprocess
-import time
 import urllib.parse
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,7 +24,7 @@ from pagstream.records import Annotation
 from .evaluate import frame_accuracy
 from .model_files import check_fit
 from .offline import DEFAULT_ENCODING, AnalyzedRun, analyze_recordings, read_recordings
-from .processes import free_port, stop
+from .processes import free_port, stop, wait_listening
 from .rerun_sink import RerunSink, RerunTarget, default_blueprint, entity_name, open_stream, rerun_binary
 
 __all__ = ["ReviewReport", "review", "run_entities", "rerun_binary", "serve_web"]
@@ -107,14 +105,7 @@ def serve_web(rrd: str | os.PathLike, web_port: int, grpc_port: int = 0) -> tupl
     proc = subprocess.Popen(
         [rerun_binary(), *args, os.fspath(rrd)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            socket.create_connection(("127.0.0.1", web_port), timeout=1).close()
-            break
-        except OSError:
-            time.sleep(0.2)
-    else:
+    if not wait_listening(web_port, proc):
         stop(proc)
         raise PagstreamError(f"the Rerun web viewer did not start on 127.0.0.1:{web_port} (port taken?)")
     grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"

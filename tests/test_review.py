@@ -2,9 +2,7 @@
 
 import json
 import logging
-import socket
 import subprocess
-import time
 from collections import Counter
 
 import numpy as np
@@ -12,7 +10,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from pagstream import Run, encode, records
-from pagstream.analyzers.processes import free_port
+from pagstream.analyzers.processes import free_port, wait_listening
 from pagstream.analyzers.rerun_sink import RerunSink, RerunTarget, entity_name
 from pagstream.analyzers.review import rerun_binary, review
 from pagstream.cli import main
@@ -180,13 +178,8 @@ def test_live_rows_give_the_same_rows_as_columns(tmp_path):
 
 
 def _listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=1).close()
-            return
-        except OSError:
-            time.sleep(0.05)
+    if wait_listening(port, proc, timeout):
+        return
     raise AssertionError(f"the Rerun proxy never listened on 127.0.0.1:{port} (exit {proc.poll()})")
 
 
