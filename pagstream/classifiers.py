@@ -410,6 +410,8 @@ def positions(xyz, n: int) -> np.ndarray:
     pos = np.ascontiguousarray(xyz, dtype=np.float64)
     if pos.size != 3 * n:
         raise EncodingError(f"expected the positions (x, y, z) of {n} symbols, got an array of shape {pos.shape}")
+    if not np.isfinite(pos).all():  # one NaN would poison the window state for the rest of the run
+        raise EncodingError("symbol positions must be finite numbers of metres")
     return pos.reshape(n, 3)
 
 
@@ -884,11 +886,12 @@ class RollingClassifier:
         syms, times = s_arr.tolist(), t_arr.tolist()
         if min(syms) < 0 or max(syms) >= self.base:
             raise EncodingError(f"symbols must lie in 0..{self.base - 1} (the model's alphabet)")
+        pos = positions(xyz, s_arr.size) if self.tracker is not None else None  # checked before any state changes
         if self._t0 is None:
             self._t0 = times[0]
         alphas = None
         if self.tracker is not None:
-            alphas = self.tracker.track(self._window, s_arr, t_arr, positions(xyz, s_arr.size), self._alpha).tolist()
+            alphas = self.tracker.track(self._window, s_arr, t_arr, pos, self._alpha).tolist()
         out = []
         for k, sym in enumerate(syms):
             if alphas is not None:
@@ -904,6 +907,8 @@ class RollingClassifier:
         """``push`` of one symbol without building arrays (the live path): the same kernel, the same bits."""
         if not 0 <= symbol < self.base:
             raise EncodingError(f"symbols must lie in 0..{self.base - 1} (the model's alphabet)")
+        if xyz is not None and not all(map(math.isfinite, xyz)):
+            raise EncodingError("symbol positions must be finite numbers of metres")
         if self._t0 is None:
             self._t0 = t_ns
         if self.tracker is not None:

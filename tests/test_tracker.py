@@ -251,3 +251,20 @@ def test_a_behavior_model_of_the_older_feature_layout_is_refused_when_loaded_in_
     with pytest.raises(ModelError, match=r"old\.pagmodel: .*older window features: retrain it") as err:
         load_model(tmp_path / "old.pagmodel")
     assert "\n" not in str(err.value)
+
+
+def test_a_position_that_is_not_a_finite_number_is_refused_and_the_run_goes_on(cyclic):
+    """One NaN or inf position would poison the geometry state for the rest of the run: a one-line
+    ``EncodingError``, one symbol or a chunk, and the next good symbols annotate as without it."""
+    from pagstream.errors import EncodingError
+
+    model = cyclic[0]
+    rc, ref = RollingClassifier(tracker=model.tracker), RollingClassifier(tracker=model.tracker)
+    good = [(3, 10, (0.1, 0.2, 0.3)), (4, 20, (0.11, 0.2, 0.3)), (5, 30, (0.12, 0.2, 0.3))]
+    for bad in ((float("nan"), 0.0, 0.0), (0.0, float("inf"), 0.0)):
+        with pytest.raises(EncodingError, match="finite numbers of metres"):
+            rc.push(3, 5, bad)
+        with pytest.raises(EncodingError, match="finite numbers of metres"):
+            rc.push(np.array([3, 4]), np.array([5, 6]), np.array([bad, bad]))
+    assert [rc.push(*g)[0] for g in good] == [ref.push(*g)[0] for g in good]
+    assert rc.flush(40) == ref.flush(40)
