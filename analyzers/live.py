@@ -918,25 +918,31 @@ def _bytes(zbytes) -> bytes | None:
     return None if zbytes is None else zbytes.to_bytes()
 
 
-def _taker(an: Analyzer, lock, take: Callable[[str, float], bool] | None = None) -> Callable[[list], None]:
+def _taker(
+    an: Analyzer, lock, take: Callable[[str, float], bool] | None = None, declared=None
+) -> Callable[[list], None]:
     """What the intake thread does with a burst of zenoh samples: ``an.handle_many`` under ``lock``.
     ``take(key, now)``, a group's ownership check, is asked first, from the key alone: another
     member's message costs a key lookup, no payload or attachment copy (a member's cost scales with
-    the robots it owns)."""
+    the robots it owns). A key not seen before is declared in the session first (``declared``, a
+    ``zenoh_io.DeclaredKeys``: zenoh then routes its samples from a cache)."""
+    known = declared.keys if declared is not None else None
 
     def on_burst(samples: list) -> None:
+        keys = [str(s.key_expr) for s in samples]
+        if known is not None:
+            for key in keys:
+                if key not in known:
+                    declared.add(key)
         if take is None:
-            msgs = [(str(s.key_expr), s.payload.to_bytes(), None, _bytes(s.attachment)) for s in samples]
+            msgs = [(k, s.payload.to_bytes(), None, _bytes(s.attachment)) for k, s in zip(keys, samples, strict=True)]
             with lock:
                 an.handle_many(msgs)
             return
         with lock:
             now = time.monotonic()
-            msgs = []
-            for s in samples:
-                key = str(s.key_expr)
-                if take(key, now):
-                    msgs.append((key, s.payload.to_bytes(), None, _bytes(s.attachment)))
+            mine = [(k, s) for k, s in zip(keys, samples, strict=True) if take(k, now)]
+            msgs = [(k, s.payload.to_bytes(), None, _bytes(s.attachment)) for k, s in mine]
             an.handle_many(msgs, now)
 
     return on_burst
@@ -956,7 +962,10 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
     take = group.take if group is not None else None
     zid = str(session.info.zid())
     received_key = analyzer_received_key(zid)
-    subs, worker, what = _subscribe(a, session, an, lock, take)
+    from pagstream.recorders.zenoh_io import DeclaredKeys
+
+    declared = DeclaredKeys(session)
+    subs, worker, what = _subscribe(a, session, an, lock, take, declared)
     qbl = session.declare_queryable(received_key, _acknowledger(an, received_key))
     from .group import Presence
 
@@ -981,10 +990,11 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
     for sub in subs:
         sub.undeclare()
     _finish_intake(worker, lock)
+    declared.close()
     qbl.undeclare()  # after the last sample: a final query still sees every count
 
 
-def _subscribe(a, session, an: Analyzer, lock, take):
+def _subscribe(a, session, an: Analyzer, lock, take, declared=None):
     """The input subscribers (ROS 2 topics on rmw_zenoh's keys, or ``pag/<robot>/<stream>`` drained
     by one intake thread), that thread (or None) and what the ready line names."""
     import threading
@@ -1017,7 +1027,7 @@ def _subscribe(a, session, an: Analyzer, lock, take):
                 return an.annotate_some()
 
         worker = threading.Thread(
-            target=drain, args=(subs[0].handler, _taker(an, lock, take), BURST, idle, GATHER_S),
+            target=drain, args=(subs[0].handler, _taker(an, lock, take, declared), BURST, idle, GATHER_S),
             name="pagstream-intake",
             daemon=True,
         )  # fmt: skip

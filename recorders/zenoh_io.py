@@ -43,6 +43,7 @@ __all__ = [
     "wait_matching",
     "drain",
     "Publishers",
+    "DeclaredKeys",
     "ANALYZERS",
     "ANALYZER_TOKENS",
     "ANALYZER_RECEIVED",
@@ -220,6 +221,45 @@ def _take_queued(try_recv, got: list, burst: int) -> None:
         if s is None:
             return
         got.append(s)
+
+
+class DeclaredKeys:
+    """The keys a subscriber receives, declared in its session (``declare_keyexpr``) on first sight.
+
+    zenoh caches a sample's route only on a key its routing tables know: a key nobody declared is
+    routed afresh for every sample (``Resource::get_matches``, a walk of the tables' key tree with a
+    key-expression intersection at each node). The analyzer's own output publishers put
+    ``pag/<robot>/grammar`` etc. in that tree, right where each input sample's walk goes, which
+    tripled the receive thread's CPU per sample (12 µs against 4 for a process without outputs).
+    A declared key has its route computed once; the peer or router that sends the samples then names
+    the key by the declaration's number, too.
+
+    Declarations are kept until the session closes (never undeclared while samples may arrive: a
+    sample already sent under a number the session has dropped would be lost) and bounded by
+    ``limit``; a key past it is received the same, only routed per sample."""
+
+    def __init__(self, session: zenoh.Session, limit: int = 4096):
+        self._session = session
+        self._limit = limit
+        self.keys: dict[str, zenoh.KeyExpr] = {}
+
+    def add(self, key: str) -> None:
+        """Declare ``key`` (a key that just arrived) unless it is already or the limit is reached;
+        never raises (a key zenoh refuses is simply not declared)."""
+        if key in self.keys or len(self.keys) >= self._limit:
+            return
+        try:
+            self.keys[key] = self._session.declare_keyexpr(key)
+        except zenoh.ZError:
+            self.keys[key] = None  # not declared; not asked again
+
+    def close(self) -> None:
+        """Undeclare them all (after the subscriber is undeclared)."""
+        for ke in self.keys.values():
+            if ke is not None:
+                with contextlib.suppress(zenoh.ZError):
+                    self._session.undeclare(ke)
+        self.keys.clear()
 
 
 class Publishers:

@@ -444,6 +444,50 @@ def test_the_intake_gathers_a_trickle_into_bursts_and_loses_nothing():
     assert len(got) < 500  # gathered: far fewer bursts than samples
 
 
+def test_keys_declared_by_the_intake_while_their_samples_flow_lose_and_reorder_nothing():
+    """The intake declares each key at its first sample (``zenoh_io.DeclaredKeys``, so zenoh routes
+    the rest from a cache); the sender's peer switches to the declaration's number mid-stream. Two
+    robots' interleaved streams still arrive complete and in order, each key is declared once, the
+    limit bounds the declarations and closing undeclares them."""
+    import threading
+
+    from pagstream.analyzers.live import _taker
+    from pagstream.recorders.zenoh_io import DeclaredKeys, drain
+
+    class Collect:
+        def __init__(self):
+            self.got: list[tuple[str, int]] = []
+
+        def handle_many(self, msgs, now=None):
+            self.got.extend((k, int(d)) for k, d, _, _ in msgs)
+
+    keys = ["pag/a/pose", "pag/a/outcome", "pag/b/pose", "pag/b/wrench"]
+    port = free_port()
+    an = Collect()
+    with (
+        zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])) as rx,
+        zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])) as tx,
+    ):
+        declared = DeclaredKeys(rx, limit=3)
+        sub = rx.declare_subscriber("pag/*/*", zenoh.handlers.FifoChannel(64))  # small: the sender waits too
+        worker = threading.Thread(target=drain, args=(sub.handler, _taker(an, threading.Lock(), None, declared)))
+        worker.start()
+        pubs = [reliable_publisher(tx, k) for k in keys]
+        assert wait_matching(pubs, 10.0)
+        for i in range(4000):
+            pubs[i % 4].put(str(i).encode())
+        deadline = time.monotonic() + 10
+        while len(an.got) < 4000 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sub.undeclare()
+        worker.join(10.0)
+        assert sorted(declared.keys) == sorted(keys[:3])  # at most the limit, in arrival order
+        declared.close()
+        assert declared.keys == {}
+    assert not worker.is_alive()
+    assert an.got == [(keys[i % 4], i) for i in range(4000)]
+
+
 def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(caplog):
     """The live analyzer checks each robot's first run against what the models were trained on
     (``Task.mismatches``, as ``analyze --mcap`` and ``review`` do): a robot whose samples come 20x
