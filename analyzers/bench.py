@@ -726,8 +726,10 @@ def _fleet_run(paths: list, members: int, rate: float, batch: int = 1) -> dict[s
     """``members`` group members behind a router, ``pagstream replay`` of ``paths`` at ``rate``:
     poses analysed per second (first symbol out to last final annotation), poses lost, how long the
     replay took to send against the recorded span (BLOCK: a fleet that cannot keep up slows the
-    robots down instead of losing poses) and publish-to-grammar latency."""
+    robots down instead of losing poses), publish-to-grammar latency, and the CPU time (s) each
+    process spent from the replay's start to the last final annotation: which one is the limit."""
     import json as _json
+    import resource
     import subprocess
     import sys
 
@@ -745,35 +747,53 @@ def _fleet_run(paths: list, members: int, rate: float, batch: int = 1) -> dict[s
         watch = _OutputWatch(ep)
         time.sleep(0.5)
         cmd = [*_replay_cmd(paths, ep, rate, batch), "--mode", "client", "--expect", str(members)]
+        cpu0 = [_cpu_s(p.pid) for p in procs]
+        kids0, self0 = resource.getrusage(resource.RUSAGE_CHILDREN), resource.getrusage(resource.RUSAGE_SELF)
         t0 = time.monotonic()
         rep = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
         send_s = time.monotonic() - t0
+        kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the replay: the only child waited for
         report = _json.loads(rep.stdout.strip().splitlines()[-1])
         deadline = time.monotonic() + 120
         while len(watch.finals) < len(paths) and time.monotonic() < deadline:
             time.sleep(0.05)
         elapsed = (watch.last or time.monotonic()) - (watch.first or t0)
+        cpu = [_cpu_s(p.pid) - c for p, c in zip(procs, cpu0, strict=True)]
+        self1 = resource.getrusage(resource.RUSAGE_SELF)
         watch.close()
         stats = [_analyzer_counters(p) for p in group]
     finally:
         for p in procs:
             stop(p)
+    cpu_s = {"router": cpu[0], "members": cpu[1:], "replay": _used(kids0, kids1), "bench": _used(self0, self1)}
+    return _fleet_figures(report, rep.returncode, stats, watch.latency_ms, len(watch.finals), elapsed, send_s, cpu_s)
+
+
+def _used(before, after) -> float:
+    """CPU time (user + system, s) between two ``resource.getrusage`` readings."""
+    return after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+
+
+def _fleet_figures(report: dict, code: int, stats: list, lat: list, finals: int, elapsed: float, send_s: float,
+                   cpu_s: dict) -> dict[str, Any]:  # fmt: skip
+    """One fleet run's figures from the replay's report, the members' counters and the watch."""
     totals = [s["totals"] for s in stats]
     poses = sum(t["poses"] for t in totals)
-    lat = watch.latency_ms
     return {
         "poses": poses,
         "messages_sent": sum(report["sent"].values()),
         "lost": sum(t["lost"] for t in totals),
         "unconfirmed": sum(report.get("unconfirmed", {}).values()),
-        "replay_exit": rep.returncode,
+        "replay_exit": code,
         "moves": sum(s["group"]["resumed"] + s["group"]["released"] for s in stats),
         "poses_per_s": poses / elapsed,
         "replay_s": send_s,
-        "finals": len(watch.finals),
+        "replay_send_s": report.get("send_s", float("nan")),
+        "finals": finals,
         "per_member_poses": [t["poses"] for t in totals],
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat else float("nan"),
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat else float("nan"),
+        "cpu_s": cpu_s,
     }
 
 
@@ -820,6 +840,12 @@ def format_fleet(res: dict[str, Any]) -> str:
                 f" {res[f'{tag}_per_member_poses']}); replay {res[f'{tag}_replay_s']:.1f} s (start and confirmations"
                 f" included); publish->grammar p50 {res[f'{tag}_latency_ms_p50']:.1f} ms,"
                 f" p99 {res[f'{tag}_latency_ms_p99']:.1f} ms"
+            )
+            c = res[f"{tag}_cpu_s"]
+            members = " + ".join(f"{m:.1f}" for m in c["members"])
+            lines.append(
+                f"      sending took {res[f'{tag}_replay_send_s']:.1f} s; CPU s: members {members}, router"
+                f" {c['router']:.1f}, replay {c['replay']:.1f}, this bench (its watch) {c['bench']:.1f}"
             )
         lines.append(f"    {what} per message: {res['fleet_members']} members against 1: x{res[f'{kind}_vs_one']:.2f}")
     return "\n".join(lines)

@@ -163,6 +163,7 @@ class ReplayReport:
     analyzers: list[str] = field(default_factory=list)  # zids of the analyzers that answered
     unserved: list[str] = field(default_factory=list)  # robots no answering analyzer serves
     drain_s: float = 0.0  # seconds spent waiting for confirmations
+    send_s: float = 0.0  # seconds from the first message sent to the last
 
     @property
     def unconfirmed(self) -> dict[str, int]:
@@ -179,7 +180,7 @@ class ReplayReport:
         return out
 
     def to_json(self) -> dict:
-        d: dict = {"sent": self.sent, "complete": self.complete, "expect": self.expect}
+        d: dict = {"sent": self.sent, "complete": self.complete, "expect": self.expect, "send_s": round(self.send_s, 3)}
         if self.confirmed is not None:
             d.update(
                 confirmed=self.confirmed,
@@ -439,7 +440,7 @@ def replay(
         say(f"sending {len(schedule)} messages on {len(keys)} keys (sender id {sender:x})")
         start = time.monotonic()
         sent, complete = _send(schedule, pubs, rate, sender, stop)
-        report = ReplayReport(sent, expect, complete)
+        report = ReplayReport(sent, expect, complete, send_s=time.monotonic() - start)
         if analyzers is None:
             time.sleep(0.3)  # let the last samples leave before the publishers go (not a confirmation)
             return report
