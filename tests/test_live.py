@@ -32,8 +32,12 @@ def test_live_analysis_equals_the_offline_one_for_four_robots(tmp_path):
     an = start("analyze", "--listen", ep, "--record", str(tmp_path / "live.mcap"), "--idle", "30")
     try:
         wait_line(an, "analyzing")
+        t0 = time.monotonic()
         rep = run("replay", *map(str, FOUR), "--rate", "0", "--expect", "1", "--connect", ep, "--json")
+        wall = time.monotonic() - t0
         assert rep.returncode == 0, rep.stderr
+        report = json.loads(rep.stdout.strip().splitlines()[-1])
+        assert 0 < report["send_s"] < wall - report["drain_s"]  # the sending alone: no start, no confirmations
         time.sleep(1.0)
     finally:
         code, out, err = finish(an)
