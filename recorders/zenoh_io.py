@@ -231,8 +231,8 @@ class DeclaredKeys:
     key-expression intersection at each node). The analyzer's own output publishers put
     ``pag/<robot>/grammar`` etc. in that tree, right where each input sample's walk goes, which
     tripled the receive thread's CPU per sample (12 µs against 4 for a process without outputs).
-    A declared key has its route computed once; the peer or router that sends the samples then names
-    the key by the declaration's number, too.
+    A declared key has its route computed once (and the peer or router forwarding its samples may
+    then name it by the declaration's number instead of the string).
 
     Declarations are kept until the session closes (never undeclared while samples may arrive: a
     sample already sent under a number the session has dropped would be lost) and bounded by
@@ -241,7 +241,7 @@ class DeclaredKeys:
     def __init__(self, session: zenoh.Session, limit: int = 4096):
         self._session = session
         self._limit = limit
-        self.keys: dict[str, zenoh.KeyExpr] = {}
+        self.keys: dict[str, zenoh.KeyExpr | None] = {}  # None: zenoh refused it
 
     def add(self, key: str) -> None:
         """Declare ``key`` (a key that just arrived) unless it is already or the limit is reached;
