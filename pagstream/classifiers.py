@@ -122,11 +122,12 @@ class _LinearCache:
 # symbol's time (ns), the ring of the last R symbols, the ring of their times] and a float64 array
 # [counts of the 3 windows and of the whole run (4 x base), the latest row (width), then the
 # geometry: 1 / unit step (1/m), the last symbol's raw position (3, m), the bridged position
-# relative to the first symbol's (3, m), the ring of the last R bridged positions (3 R)].
+# relative to the first symbol's (3, m), the jump speed (m/s, 0: none), the ring of the last R
+# bridged positions (3 R)].
 _I_BASE, _I_RING, _I_SIZES, _I_N, _I_T0, _I_HEAD = 0, 1, 2, 6, 7, 8
 _N_GEO = 9  # geometry columns: position from the run's first symbol, two directions of motion
-_G_STATE = 7  # geometry state before its ring: 1 / step, raw position, bridged position
-_JUMP_STEPS = 4.0  # unit steps: consecutive symbols farther apart are a logger jump, bridged
+_G_STATE = 8  # geometry state before its ring: 1 / step, raw position, bridged position, jump speed
+_JUMP_STEPS = 4.0  # unit steps: consecutive symbols farther apart (+ the jump speed's reach) are a jump
 _MIN_SECONDS = 1e-3  # s: floor under seconds per symbol, so symbols completed in one sample stay finite
 _MAX_LEAVE = 0.99  # the boundary gain never makes leaving a state surer than this
 
@@ -176,14 +177,20 @@ def _geometry_step(xyz, n, ist, g, out) -> None:
     """The geometry columns of symbol ``n`` (1-based) into ``out`` (``_N_GEO``): its bridged position
     from the first symbol's in unit steps, squashed (sign * log1p), then the direction (unit vector,
     world frame) of the motion over the last ``window // 3`` and the last ``window`` symbols (0 with
-    no motion). Consecutive symbols more than ``_JUMP_STEPS`` unit steps apart are a logger jump:
-    the displacement is left out, as the encoder bridges it. ``g``: the geometry state."""
+    no motion). Consecutive symbols farther apart than ``_JUMP_STEPS`` unit steps plus the jump
+    speed (``g[7]``, m/s; 0: none) times the seconds between them are a logger jump: the displacement
+    is left out, as the encoder bridges it. No real motion is left out at any rate and step: with
+    no jump between them (the encoder's rule: no sample faster than the jump speed), consecutive
+    symbols are at most 1 unit step (the samples that complete none) plus that speed times their
+    time apart from each other. ``g``: the geometry state."""
     R, inv = ist[_I_RING], g[0]
     ring = _G_STATE + 3 * ((n - 1) % R)
     dist = 0.0
     for j in range(3):
         dist += (xyz[j] - g[1 + j]) ** 2
-    moved = n > 1 and math.sqrt(dist) * inv <= _JUMP_STEPS
+    rt = _I_HEAD + R  # the ring of times (ns): symbol n's at (n - 1) % R, the one before at (n - 2) % R
+    dt = max(ist[rt + (n - 1) % R] - ist[rt + (n - 2) % R], 0) / 1e9 if n > 1 else 0.0
+    moved = n > 1 and math.sqrt(dist) * inv <= _JUMP_STEPS + g[7] * dt * inv
     for j in range(3):
         g[4 + j] = g[4 + j] + (xyz[j] - g[1 + j]) if moved else g[4 + j] if n > 1 else 0.0
         g[1 + j] = xyz[j]
@@ -351,27 +358,33 @@ class WindowFeatures:
     unit steps, and whether it paused: pauses often separate behaviors); then the geometry (world
     frame, from the position of the sample that completed each symbol): the position relative to
     the first symbol's in unit steps of ``step`` metres, squashed (sign * log1p), logger jumps
-    bridged, and the direction of the motion over the last ``window // 3`` and ``window`` symbols
-    (unit vectors; up and down tell a descent from a lift, which the grammar cannot). Without
-    positions (``xyz=None``) the geometry columns are 0.
+    bridged (by the encoder's jump speed ``max_speed``, m/s: see ``_geometry_step``; None: any move
+    of more than 4 unit steps between symbols, the rule of models saved before it), and the direction
+    of the motion over the last ``window // 3`` and ``window`` symbols (unit vectors; up and down tell
+    a descent from a lift, which the grammar cannot). Without positions (``xyz=None``) the geometry
+    columns are 0.
 
     ``push(symbol, t_ns, xyz)`` gives one row, ``chunk(symbols, t_ns, xyz)`` a row per symbol; both
     run one compiled sequential kernel, so any chunking gives the same bits, and training
     (``window_features``) sees exactly what the live classifier sees.
     """
 
-    def __init__(self, base: int, window: int, step: float = 1.0):
+    def __init__(self, base: int, window: int, step: float = 1.0, max_speed: float | None = None):
         self.base, self.window, self.step = int(base), int(window), float(step)
+        speed = 0.0 if max_speed is None else float(max_speed)
         if self.base < 1 or self.window < 1 or not (self.step > 0 and math.isfinite(self.step)):
             raise InputError(
                 f"window features need base >= 1, window >= 1 and a positive step, not {base}, {window} and {step}"
             )
+        if not (0 <= speed < math.inf) or (max_speed is not None and speed == 0):
+            raise InputError(f"window features need a positive finite jump speed (m/s) or None, not {max_speed!r}")
         ring = 4 * self.window + 1
         sizes = [1, max(2, self.window // 3), self.window, 4 * self.window]
         self._ist = np.zeros(_I_HEAD + 2 * ring, dtype=np.int64)
         self._ist[:_I_N] = [self.base, ring, *sizes]
         self._fst = np.zeros(4 * self.base + self.width + _G_STATE + 3 * ring)
         self._fst[4 * self.base + self.width] = 1.0 / self.step
+        self._fst[4 * self.base + self.width + 7] = speed
 
     @property
     def width(self) -> int:
@@ -416,11 +429,17 @@ def positions(xyz, n: int) -> np.ndarray:
 
 
 def window_features(
-    symbols: np.ndarray, t_ns: np.ndarray, base: int, window: int, xyz: np.ndarray | None = None, step: float = 1.0
+    symbols: np.ndarray,
+    t_ns: np.ndarray,
+    base: int,
+    window: int,
+    xyz: np.ndarray | None = None,
+    step: float = 1.0,
+    max_speed: float | None = None,
 ) -> np.ndarray:
     """``WindowFeatures`` rows of a whole grammar (symbol times in int ns, positions in m, unit step
-    ``step`` m). Row k uses symbols 0..k only."""
-    return WindowFeatures(base, window, step).chunk(np.clip(np.asarray(symbols), 0, base - 1), t_ns, xyz)
+    ``step`` m, jump speed ``max_speed`` m/s). Row k uses symbols 0..k only."""
+    return WindowFeatures(base, window, step, max_speed).chunk(np.clip(np.asarray(symbols), 0, base - 1), t_ns, xyz)
 
 
 class BehaviorTracker(_LinearCache):
@@ -467,6 +486,9 @@ class BehaviorTracker(_LinearCache):
         symbols in the middle of a behavior from jumping the filter through the cycle.
     step : float
         The grammar's unit step (m): the geometry columns count positions in unit steps.
+    max_speed : float or None
+        The grammar's jump speed (m/s): the geometry bridges a jump between symbols as the encoder
+        does (``WindowFeatures``); None: the rule of models saved before it.
     """
 
     FEATURE_SETS = ("local", "local+geometry", "compact")  # what ``auto`` chooses from, the first on ties
@@ -485,6 +507,7 @@ class BehaviorTracker(_LinearCache):
         boundary: bool = True,
         emission_power: float | str = "auto",
         step: float = 1.0,
+        max_speed: float | None = None,
     ):
         self.base = base
         self.window = window
@@ -494,6 +517,7 @@ class BehaviorTracker(_LinearCache):
         self.boundary = boundary
         self.emission_power = emission_power
         self.step = step
+        self.max_speed = max_speed
 
     def _columns(self, name: str) -> np.ndarray:
         """``WindowFeatures`` columns of a feature set. ``compact``: the last ``window`` symbols'
@@ -556,7 +580,7 @@ class BehaviorTracker(_LinearCache):
         out (unknown: not learned from)."""
         xyz = [seq[2] if len(seq) > 2 else None for seq, _ in pairs]
         runs = [
-            (window_features(seq[0], seq[1], self.base, window, pos, self.step), lab)
+            (window_features(seq[0], seq[1], self.base, window, pos, self.step, self.max_speed), lab)
             for (seq, lab), pos in zip(pairs, xyz, strict=True)
         ]
         runs = [(X[lab != ""], lab[lab != ""]) for X, lab in runs]
@@ -859,7 +883,10 @@ class RollingClassifier:
         self._one_out = np.zeros((1, len(self.tracker.states_) if self.tracker is not None else 1))
         self._symbols: list[int] = []
         tr = self.tracker
-        self._window = WindowFeatures(self.base, tr.window_size, getattr(tr, "step", 1.0)) if tr is not None else None
+        self._window = None
+        if tr is not None:  # (models saved before the step or the jump speed: 1.0 and None)
+            step, speed = getattr(tr, "step", 1.0), getattr(tr, "max_speed", None)
+            self._window = WindowFeatures(self.base, tr.window_size, step, speed)
         self._t0: int | None = None
         self._t_last: int | None = None
         self._alpha = np.zeros(len(self.tracker.states_)) if self.tracker is not None else None

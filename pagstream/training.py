@@ -170,7 +170,8 @@ def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int) -> Non
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
         seqs = [(lr.grammar.symbol, lr.grammar.time, lr.run.xyz[lr.grammar.sample]) for lr in with_t]
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
-        t = model.tracker = BehaviorTracker(base=base, step=model.step).fit(seqs, labels)
+        speed = model.robot_task.max_speed if model.robot_task is not None else None
+        t = model.tracker = BehaviorTracker(base=base, step=model.step, max_speed=speed).fit(seqs, labels)
         boundary = "boundary " + ("on" if t.boundary_ is not None else "off")  # what it chose, for train's report
         model.params["tracker"] = f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}"
     elif model.task == "outcome":

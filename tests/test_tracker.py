@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from pagstream.analyzers.evaluate import evaluate_model, label_runs, online_metrics
 from pagstream.analyzers.model_files import load_model, save_model
 from pagstream.classifiers import BehaviorTracker, RollingClassifier, window_features
+from pagstream.encoders import AffEncoder
 from pagstream.errors import ModelError
 from pagstream.pipeline import RobotPipeline, collect
 from pagstream.records import Pose, PoseBatch
@@ -154,13 +155,14 @@ def test_a_real_run_pushed_in_chunks_gives_the_batch_annotations_bit_for_bit(cyc
     assert {a.behavior for a in got[:-1]} == set(truth.tolist()) - {""}  # every phase is seen
 
 
-def _geometry_reference(xyz: np.ndarray, step: float, window: int) -> np.ndarray:
+def _geometry_reference(xyz: np.ndarray, step: float, window: int, t_s=None, max_speed: float = 0.0) -> np.ndarray:
     """The geometry columns as documented, in plain numpy: the position from the first symbol's in
-    unit steps (sign * log1p), displacements of more than 4 steps between consecutive symbols left
-    out (a logger jump), then the unit direction of the motion over the last window // 3 (at least
-    2) and the last ``window`` symbols."""
+    unit steps (sign * log1p), displacements between consecutive symbols of more than 4 steps plus
+    ``max_speed`` (m/s) times the seconds between them left out (a logger jump), then the unit
+    direction of the motion over the last window // 3 (at least 2) and the last ``window`` symbols."""
     d = np.diff(xyz, axis=0, prepend=xyz[:1])
-    d[np.linalg.norm(d, axis=1) / step > 4.0] = 0.0
+    dt = np.zeros(len(xyz)) if t_s is None else np.diff(t_s, prepend=t_s[:1])
+    d[np.linalg.norm(d, axis=1) > 4.0 * step + max_speed * dt] = 0.0
     q = np.cumsum(d, axis=0)
     cols = [np.sign(q) * np.log1p(np.abs(q) / step)]
     for k in (max(2, window // 3), window):
@@ -184,6 +186,27 @@ def test_the_geometry_columns_are_the_documented_ones_with_a_logger_jump_bridged
     assert (geo[20:58, 5] < -0.99).all() and (geo[70:115, 5] > 0.99).all()  # down, then up, in world z
     assert abs(geo[-1, 2]) < np.log1p(4.0)  # back near the start height: the jump added nothing
     assert (window_features(s, np.arange(n) * 10**7, 19, 12)[:, 4 * 19 + 6 :] == 0).all()  # no positions: 0
+
+
+def test_a_fast_robot_at_10_hz_keeps_its_real_motion_in_the_geometry_and_a_logger_jump_is_bridged():
+    """At 10 Hz with a 1 mm step one sample moves 8 unit steps: the geometry bridges a jump between
+    symbols by the encoder's own speed rule, so it loses none of that motion (the rule of 4 unit
+    steps left out 7 of every 8 mm), while the 0.6 m jump of one sample is still left out."""
+    step, speed, n = 1e-3, 2.0, 60
+    t = np.arange(n, dtype=np.int64) * 10**8  # 10 Hz
+    xyz = np.c_[np.arange(n) * 8e-3, np.zeros(n), np.zeros(n)] + [0.3, 0.1, 0.5]  # 80 mm/s along x
+    xyz[40:, 1] += 0.6  # the logger jumps 0.6 m sideways in one sample (6 m/s)
+    g = AffEncoder(19, step, max_speed=speed).push(t, xyz)
+    assert g.symbol.size > 400
+    X = window_features(g.symbol, g.time, 19, 12, xyz[g.sample], step, max_speed=speed)
+    geo = X[:, 4 * 19 + 6 :]
+    ref = _geometry_reference(xyz[g.sample], step, 12, g.time / 1e9, speed)
+    assert np.allclose(geo, ref, rtol=0, atol=1e-12)
+    moved = xyz[g.sample[-1]] - xyz[g.sample[0]] - [0.0, 0.6, 0.0]  # the real motion, the jump left out
+    # all but the two samples' 16 mm between the symbols around the jump, left out with it
+    assert np.allclose(np.expm1(np.abs(geo[-1, :3])) * step, np.abs(moved), atol=16e-3 + step)
+    old = window_features(g.symbol, g.time, 19, 12, xyz[g.sample], step)  # the rule of models saved before
+    assert np.expm1(old[-1, 4 * 19 + 6]) * step < 0.2 * moved[0]
 
 
 @CHECK
