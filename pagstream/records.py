@@ -13,7 +13,7 @@ import json
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import msgspec
 import numpy as np
@@ -151,6 +151,19 @@ def _vec(d: Any, name: str, axes: str = "xyz") -> tuple[float, ...]:
     return tuple(float(v) for v in vals)
 
 
+WRENCH_LIMIT = 1e9
+"""Largest wrench component accepted, N or N m: far beyond any wrist sensor, and small enough that
+sums over any run stay finite. A value beyond it, or not finite, makes the message invalid."""
+
+
+def _wrench_vec(d: Any, name: str) -> tuple[float, ...]:
+    vals = _vec(d, name)
+    for a, v in zip("xyz", vals, strict=True):
+        if not -WRENCH_LIMIT <= v <= WRENCH_LIMIT:
+            raise DecodeError(f"{name}.{a} must be a finite number within ±{WRENCH_LIMIT:g}, not {v:g}")
+    return vals
+
+
 def _str(d: dict, name: str, *, empty: bool = True) -> str:
     v = d.get(name)
     if type(v) is not str or (not empty and not v):
@@ -231,10 +244,19 @@ class _PoseMsg(msgspec.Struct, gc=False):
     frame_id: str = ""
 
 
+_Wrenchy = Annotated[float, msgspec.Meta(ge=-WRENCH_LIMIT, le=WRENCH_LIMIT)]
+
+
+class _WrenchVec3(msgspec.Struct, gc=False):
+    x: _Wrenchy
+    y: _Wrenchy
+    z: _Wrenchy
+
+
 class _WrenchMsg(msgspec.Struct, gc=False):
     timestamp: _Stamp
-    force: _Vec3
-    torque: _Vec3
+    force: _WrenchVec3
+    torque: _WrenchVec3
 
 
 _DECODE_POSE = msgspec.json.Decoder(_PoseMsg).decode
@@ -463,6 +485,7 @@ class Wrench:
             ts, f, m = d["timestamp"], d["force"], d["torque"]
             sec, nsec = ts["sec"], ts["nsec"]
             fx, fy, fz, mx, my, mz = f["x"], f["y"], f["z"], m["x"], m["y"], m["z"]
+            w = WRENCH_LIMIT
             if (
                 type(sec) is int
                 and type(nsec) is int
@@ -474,11 +497,18 @@ class Wrench:
                 and type(mx) is float
                 and type(my) is float
                 and type(mz) is float
+                and -w <= fx <= w
+                and -w <= fy <= w
+                and -w <= fz <= w
+                and -w <= mx <= w
+                and -w <= my <= w
+                and -w <= mz <= w
             ):
                 return cls(sec * 1_000_000_000 + nsec, (fx, fy, fz), (mx, my, mz))
         except (KeyError, TypeError):
             pass
-        return cls(ns_from_stamp(d.get("timestamp")), _vec(d.get("force"), "force"), _vec(d.get("torque"), "torque"))  # type: ignore[arg-type]
+        t = ns_from_stamp(d.get("timestamp"))
+        return cls(t, _wrench_vec(d.get("force"), "force"), _wrench_vec(d.get("torque"), "torque"))  # type: ignore[arg-type]
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Wrench:

@@ -15,7 +15,15 @@ from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar, encode
 from .errors import InputError
 from .records import Outcome, Pose, PoseBatch, Transition, Wrench
 
-__all__ = ["Run", "quaternion_from_rpy", "behavior_at", "segment_grammar", "run_records", "runs_from_records"]
+__all__ = [
+    "Run",
+    "quaternion_from_rpy",
+    "behavior_at",
+    "segment_grammar",
+    "run_records",
+    "runs_from_records",
+    "nonfinite_samples",
+]
 
 
 @dataclass
@@ -103,16 +111,30 @@ def segment_grammar(grammar: Grammar, transitions: list[tuple[int, str]]) -> lis
     return out
 
 
+def nonfinite_samples(run: Run) -> tuple[int, int]:
+    """``(poses, wrench samples)`` of a run with a value that is not finite (a NaN from a sensor or a
+    bag): ``run_records`` leaves them out, since JSON has no NaN (the encoder refuses such poses too)."""
+    quat = run.quat if run.quat is not None else np.zeros((run.t.size, 4))
+    poses = int(run.t.size - np.count_nonzero(np.isfinite(run.xyz).all(1) & np.isfinite(quat).all(1)))
+    wrench = 0 if run.wrench is None else int(len(run.wrench) - np.count_nonzero(np.isfinite(run.wrench).all(1)))
+    return poses, wrench
+
+
 def run_records(run: Run) -> list[tuple[int, int, Any]]:
     """``(time ns, order, record)`` for every message of a run, sorted by time: transitions first
-    at equal times, then poses, wrenches, and the outcome at the last pose."""
+    at equal times, then poses, wrenches, and the outcome at the last pose. Samples with a value
+    that is not finite are left out (``nonfinite_samples``)."""
     items: list[tuple[int, int, Any]] = [(t0, 0, Transition(t0, b)) for t0, b in run.transitions]
     quat = run.quat if run.quat is not None else np.tile([0.0, 0.0, 0.0, 1.0], (run.t.size, 1))
-    for t, p, q in zip(run.t.tolist(), run.xyz.tolist(), quat.tolist(), strict=True):
-        items.append((t, 1, Pose(t, tuple(p), tuple(q), run.frame_id)))
+    ok = (np.isfinite(run.xyz).all(1) & np.isfinite(quat).all(1)).tolist()
+    for t, p, q, good in zip(run.t.tolist(), run.xyz.tolist(), quat.tolist(), ok, strict=True):
+        if good:
+            items.append((t, 1, Pose(t, tuple(p), tuple(q), run.frame_id)))
     if run.wrench is not None and run.wrench_t is not None:
-        for t, w in zip(run.wrench_t.tolist(), run.wrench.tolist(), strict=True):
-            items.append((t, 2, Wrench(t, tuple(w[:3]), tuple(w[3:]))))
+        good_w = np.isfinite(run.wrench).all(1).tolist()
+        for t, w, good in zip(run.wrench_t.tolist(), run.wrench.tolist(), good_w, strict=True):
+            if good:
+                items.append((t, 2, Wrench(t, tuple(w[:3]), tuple(w[3:]))))
     if run.outcome:
         end = int(run.t[-1]) if run.t.size else 0
         items.append((end, 3, Outcome(end, run.outcome, run.kind)))

@@ -79,6 +79,7 @@ def import_ros(a: argparse.Namespace) -> int:
     """Each bag to ``OUT_DIR/<bag name>.mcap``. An output that exists is refused unless ``--force``;
     two bags that would write the same file, or an output that is one of the bags, always are."""
     from pagstream.errors import UsageError
+    from pagstream.run import nonfinite_samples
 
     from .ros import RosOptions, ros_run
 
@@ -106,7 +107,9 @@ def import_ros(a: argparse.Namespace) -> int:
                 print(f"pagstream: error: {err}", file=sys.stderr)
                 errors += 1
                 continue
-            print(f"{bag} -> {dest}: {run.t.size} poses, {len(run.transitions)} transitions, robot {run.robot}")
+            bad = nonfinite_samples(run)[0]
+            poses = f"{run.t.size - bad} poses" + (f" ({bad} not finite, left out)" if bad else "")
+            print(f"{bag} -> {dest}: {poses}, {len(run.transitions)} transitions, robot {run.robot}")
     return 2 if errors else 0
 
 
@@ -377,8 +380,11 @@ def recover(a: argparse.Namespace) -> int:
     from .record import recover as salvage
 
     check_file(a.output)
-    n, s = salvage(a.broken, a.output)  # InputError (exit 2) when nothing could be salvaged
-    print(f"wrote {a.output}: {n} messages salvaged from {a.broken}; {s.summary()}")
+    refused: dict[str, int] = {}
+    n, s = salvage(a.broken, a.output, refused)  # InputError (exit 2) when nothing could be salvaged
+    left = sum(refused.values())
+    why = f"; {left} invalid message(s) left out ({', '.join(f'{t} {k}' for t, k in refused.items())})" if left else ""
+    print(f"wrote {a.output}: {n} messages salvaged from {a.broken}; {s.summary()}{why}")
     return 0
 
 

@@ -898,7 +898,10 @@ def read_pagstream_runs(path: str | os.PathLike) -> list[Run]:
             try:
                 yield robot, records.parse(stream, m.data)
             except DecodeError as err:
-                raise InputError(f"{name}: {m.topic} message {counts[m.topic]}: {err}") from None
+                raise InputError(
+                    f"{name}: {m.topic} message {counts[m.topic]}: {err} "
+                    "(`pagstream recover` copies the valid messages)"
+                ) from None
 
     runs = runs_from_records(parsed(), meta_by_robot, Path(name).stem)
     if not runs:

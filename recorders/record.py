@@ -117,16 +117,26 @@ def _invalid(key: str, data: bytes) -> str | None:
     return None
 
 
-def recover(broken: str | os.PathLike, out: str | os.PathLike) -> tuple[int, Salvage]:
+def recover(
+    broken: str | os.PathLike, out: str | os.PathLike, refused: dict[str, int] | None = None
+) -> tuple[int, Salvage]:
     """Copy the messages of every intact chunk of a truncated or damaged MCAP into a new, finished file.
 
-    Returns the number of messages written and what ``salvage_messages`` found (the damaged chunks it
-    skipped and why, and where reading stopped). InputError, and no output written, when nothing can be
-    salvaged."""
+    A message on a robot's input stream that is not a valid record (which every reader stops at) is
+    left out, counted per topic into ``refused``, so the copy is a usable recording. Returns the
+    number of messages written and what ``salvage_messages`` found (the damaged chunks it skipped and
+    why, and where reading stopped). InputError, and no output written, when nothing can be salvaged."""
     s = salvage_messages(broken)
-    if not s.records:
+    refused = {} if refused is None else refused
+    kept = []
+    for schema, channel, m in s.records:
+        if _invalid(channel.topic, bytes(m.data)) is None:
+            kept.append((schema, channel, m))
+        else:
+            refused[channel.topic] = refused.get(channel.topic, 0) + 1
+    if not kept:
         raise InputError(f"{os.fspath(broken)}: nothing could be salvaged ({s.summary()})")
     with McapRecordWriter(out, replace=True) as w:  # in place only once complete (out may be broken itself)
-        for schema, channel, m in s.records:
+        for schema, channel, m in kept:
             w.write_raw(channel.topic, schema.name if schema else "pag.Raw", bytes(m.data), m.log_time, m.publish_time)
-    return len(s.records), s
+    return len(kept), s

@@ -7,16 +7,19 @@ runs or for input messages and never need to know which it was.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
 from pagstream import records as rec
 from pagstream.errors import DecodeError, InputError
-from pagstream.run import Run, run_records
+from pagstream.run import Run, nonfinite_samples, run_records
 
 from .mcap_io import iter_messages, read_pagstream_runs
 from .ros import RosOptions, is_ros_bag, ros_run
+
+log = logging.getLogger(__name__)
 
 __all__ = ["recording_paths", "read_runs", "read_run", "input_messages"]
 
@@ -66,6 +69,9 @@ def input_messages(path: str | os.PathLike, ros: RosOptions | None = None) -> li
     name = os.fspath(path)
     if is_ros_bag(name):
         run = ros_run(name, ros)
+        bad = nonfinite_samples(run)[0]
+        if bad:
+            log.warning("%s: %d pose(s) not finite left out", name, bad)
         return [(run.robot, [(t, r.STREAM, rec.dumps(r.to_json())) for t, _, r in run_records(run)])]
     by_robot: dict[str, list] = {}
     for m in iter_messages(name):

@@ -375,6 +375,18 @@ def test_hostile_messages_are_one_line_naming_file_topic_and_message(tmp_path, p
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "o.rrd").exists()
 
 
+def test_recover_leaves_out_an_invalid_message_so_the_run_reads_again(tmp_path):
+    bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    _with_bad_pose(bad, _sec_2_62)
+    line = one_error(pag("encode", bad), str(bad), "/pag/hiro/pose message 5")
+    assert "pagstream recover" in line
+    r = call("recover", str(bad), "-o", str(fixed))
+    assert r.returncode == 0 and "1 invalid message(s) left out (/pag/hiro/pose 1)" in r.stdout, r.stdout + r.stderr
+    poses = sum(m.topic.endswith("/pose") for m in iter_messages(REC))
+    assert sum(m.topic.endswith("/pose") for m in iter_messages(fixed)) == poses - 1
+    assert read_run(fixed).t.size == poses - 1
+
+
 # -- 6. malformed recordings for train and evaluate ---------------------------------------------------
 def _without(path: Path, keep) -> Path:
     with McapRecordWriter(path) as w:

@@ -4,6 +4,7 @@ refuses what the schema refuses."""
 from __future__ import annotations
 
 import json
+import re
 
 import jsonschema
 import numpy as np
@@ -151,3 +152,15 @@ def _leaf_paths(d: dict, prefix: tuple = ()) -> list[tuple]:
         if isinstance(v, dict):
             out += _leaf_paths(v, prefix + (k,))
     return out
+
+
+@pytest.mark.parametrize("value", ["1e308", "NaN", "Infinity", "-2e9"])
+def test_a_wrench_beyond_the_limit_or_not_finite_is_refused_by_both_parsers(value):
+    """An absurd wrench value is an invalid message (counted live, one line offline), not a number that
+    turns the kind model's sums into inf for the rest of the run."""
+    data = json.dumps(EXAMPLES["wrench"].to_json(), separators=(",", ":")).encode()
+    data = re.sub(rb'"force":\{"x":[^,]+', b'"force":{"x":' + value.encode(), data)
+    for parse in (rec.Wrench.from_bytes, lambda b: rec.Wrench.from_json(rec.loads(b))):
+        with pytest.raises(DecodeError, match=r"force\.x must be a finite number within"):
+            parse(data)
+    assert rec.Wrench.from_bytes(data.replace(value.encode(), b"1e9", 1)).force[0] == 1e9

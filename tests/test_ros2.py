@@ -62,7 +62,7 @@ def stamp(t):
     return {"sec": int(t) // 10**9, "nanosec": int(t) % 10**9}
 
 
-def write_bag(path, kind="pose"):
+def write_bag(path, kind="pose", nan_at=None):
     run = read_run(SOURCE)
     with open(path, "wb") as f:
         w = Ros2Writer(f)
@@ -77,6 +77,7 @@ def write_bag(path, kind="pose"):
             while tr and tr[0][0] <= t:
                 w.write_message("/behavior", st, {"data": tr.pop(0)[1]}, log_time=t, publish_time=t)
             x, y, z = (float(v) for v in run.xyz[i])
+            x = float("nan") if i == nan_at else x
             qx, qy, qz, qw = (float(v) for v in run.quat[i])
             header = {"stamp": stamp(t), "frame_id": "world"}
             if kind == "pose":
@@ -142,6 +143,18 @@ def test_ros2_bag_gives_the_same_grammar_through_import_analyze_and_review(tmp_p
     capsys.readouterr()
     assert main(["encode", str(bag), "--json"]) == 0  # the only pose topic is found by itself
     assert json.loads(capsys.readouterr().out)[0]["symbols"] == expected
+
+
+def test_a_nan_pose_in_a_bag_is_left_out_and_counted_by_import_analyze_and_replay_alike(tmp_path, capsys):
+    bag = tmp_path / "nan.mcap"
+    run = write_bag(bag, nan_at=100)
+    assert import_bag("ros2", bag, tmp_path / "out") == 0
+    assert f"{run.t.size - 1} poses (1 not finite, left out)" in capsys.readouterr().out
+    assert read_run(tmp_path / "out" / "nan.mcap").t.size == run.t.size - 1
+    topics = ["--pose-topic", "/ee_pose", "--transition-topic", "/behavior"]
+    assert main(["analyze", "--mcap", str(bag), *topics]) == 0
+    stats = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["stats"]
+    assert stats["totals"]["poses"] == run.t.size - 1
 
 
 def test_tf_topic_follows_the_child_frame(tmp_path):
