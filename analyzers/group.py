@@ -97,9 +97,20 @@ def owner(robot: str, members: Iterable[str]) -> str | None:
     return max(members, key=lambda m: (_weight(m, robot), m), default=None)
 
 
+OUTPUT_STALL_US = 1_000_000
+"""How long (µs) the analyzer's session waits on a link that takes none of its outputs before it
+closes that link (zenoh's default: 5 s). A subscriber of the outputs that stops reading must cost
+only its own link: shorter than the senders' 5 s, so the analyzer, blocked on that link meanwhile,
+reads its inputs again before a sender gives up on the link to it and drops what it queued."""
+
+
 def session_settings(a) -> dict[str, Any]:
-    """Zenoh settings a group member adds to its session: the shorter lease."""
-    return {"transport/link/tx/lease": LEASE_MS} if getattr(a, "group", None) else {}
+    """Zenoh settings the analyzer adds to its session: a stalled output link closed after
+    ``OUTPUT_STALL_US``; a group member's shorter lease."""
+    out: dict[str, Any] = {"transport/link/tx/queue/congestion_control/block/wait_before_close": OUTPUT_STALL_US}
+    if getattr(a, "group", None):
+        out["transport/link/tx/lease"] = LEASE_MS
+    return out
 
 
 class Group:
