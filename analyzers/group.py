@@ -106,8 +106,12 @@ reads its inputs again before a sender gives up on the link to it and drops what
 
 def session_settings(a) -> dict[str, Any]:
     """Zenoh settings the analyzer adds to its session: a stalled output link closed after
-    ``OUTPUT_STALL_US``; a group member's shorter lease."""
-    out: dict[str, Any] = {"transport/link/tx/queue/congestion_control/block/wait_before_close": OUTPUT_STALL_US}
+    ``OUTPUT_STALL_US`` when it only listens (its links are then its senders' and its consumers'
+    own; a link to a router carries every stream, and closing it would cost them all: a router
+    keeps zenoh's 5 s for its consumers); a group member's shorter lease."""
+    out: dict[str, Any] = {}
+    if getattr(a, "listen", None) and not getattr(a, "connect", None) and getattr(a, "mode", None) != "client":
+        out["transport/link/tx/queue/congestion_control/block/wait_before_close"] = OUTPUT_STALL_US
     if getattr(a, "group", None):
         out["transport/link/tx/lease"] = LEASE_MS
     return out
