@@ -100,7 +100,7 @@ class _RowBuffer:
 
 
 def _times(sample: np.ndarray, t_ns: np.ndarray, t0_ns: int | None = None) -> list[rr.TimeColumn]:
-    """The ``time`` and ``sample`` timelines and, for a recorded run starting at ``t0_ns``,
+    """The ``time`` and ``sample`` timelines and, for a run starting at ``t0_ns`` (recorded or live),
     ``run_time`` (time since the run's first sample: runs on absolute clocks overlay on it)."""
     t = np.asarray(t_ns, dtype=np.int64)
     cols = [rr.TimeColumn("time", timestamp=t.astype("datetime64[ns]")),
@@ -151,6 +151,7 @@ class RerunSink:
         self._live_predicted: dict[str, str] = {}
         self.palette: dict[str, tuple[int, int, int]] = behavior_palette([])
         self._run_start: dict[str, int] = {}  # entity root -> first sample's time (ns) of a recorded run
+        self._live_start: dict[str, int] = {}  # live entity -> its current run's first row time (ns)
 
     @classmethod
     def live(cls, targets: Sequence[RerunTarget], recording_id: str, behaviors: Sequence[str] = ()) -> RerunSink:
@@ -333,8 +334,9 @@ class RerunSink:
         """The run's final outcome call, at its last sample (live: the robot's rows go out with it)."""
         if entity in self._robot_paths:
             self.flush_robot(entity, drop=True)  # a run ends: its buffers go (the next run makes new ones)
+        t0 = self._live_start.pop(entity, None)  # the next run starts its own run_time
         with self._guard("annotations"):
-            at = _times(np.array([sample]), np.array([t_ns]), self._run_start.get(f"robots/{entity}"))
+            at = _times(np.array([sample]), np.array([t_ns]), self._run_start.get(f"robots/{entity}", t0))
             self.rec.send_columns(
                 f"robots/{entity}/outcome/predicted",
                 indexes=at,
@@ -374,8 +376,10 @@ class RerunSink:
             buf = self._rows[path] = _RowBuffer(kind)
             self._robot_paths.setdefault(path.split("/", 2)[1], []).append(path)
         now = time.monotonic()
+        robot = path.split("/", 2)[1]
+        if robot not in self._live_start:
+            self._live_start[robot] = int(t_ns)
         if not buf.sample:
-            robot = path.split("/", 2)[1]
             if robot not in self._pending:
                 self._pending[robot] = now
                 self._next_due = min(self._next_due, now + self.max_delay)
@@ -400,7 +404,7 @@ class RerunSink:
     def _send(self, path: str, buf: _RowBuffer) -> None:
         if not buf.sample:
             return
-        idx = _times(np.array(buf.sample), np.array(buf.time))
+        idx = _times(np.array(buf.sample), np.array(buf.time), self._live_start.get(path.split("/", 2)[1]))
         n = len(buf.sample)
         with self._guard(buf.kind):
             if buf.kind == "points":

@@ -284,6 +284,7 @@ def test_analyze_rerun_sends_the_review_blueprint_in_few_chunks_with_the_review_
         col = next(c for c in want.column_names if c.startswith(ent + ":"))
         assert got.num_rows == want.num_rows > 0, e
         assert ns(got) == ns(want) and got.column("sample").to_pylist() == want.column("sample").to_pylist(), e
+        assert ns(got, "run_time") == ns(want, "run_time") and ns(got, "run_time")[0] >= 0, e  # runs overlay live too
         assert got.column(col).to_pylist() == want.column(col).to_pylist(), e
     pos = "/robots/hiro/trajectory:Points3D:positions"
     assert (
