@@ -758,7 +758,9 @@ class _Outputs:
             from pagstream.recorders.mcap_io import McapRecordWriter
 
             try:
-                self.writer = McapRecordWriter(a.record, chunk_size=4 * 1024 * 1024)
+                # from files: written whole or not at all (a file already there is kept on failure);
+                # live: in place, every closed chunk readable after a crash (`recover`)
+                self.writer = McapRecordWriter(a.record, chunk_size=4 * 1024 * 1024, replace=bool(a.mcap))
             except OSError as err:
                 raise OutputError(f"{a.record}: cannot write ({err.strerror or err})") from None
         if a.rerun:
@@ -796,7 +798,12 @@ class _Outputs:
         except Exception as err:  # an output problem must never stop the analyzer
             log.warning("robot %s: outputs not released (%s: %s)", robot, type(err).__name__, err)
 
-    def close(self) -> None:
+    def close(self, ok: bool = True) -> None:
+        """Finish every output; ``ok`` False (the command failed): the ``--mcap`` recording's copy is
+        dropped instead, so a file already at ``--record`` is kept."""
+        if not ok and self.writer is not None:
+            self.writer.abort()  # a live recording is finished all the same: it keeps what it has
+            self.writer = None
         for part in (self.writer, self.sink, self.ros2, self.foxglove, self.publishers):
             if part is not None:
                 part.close()
@@ -842,14 +849,16 @@ def serve(a, models: dict | None, encoding) -> int:
 
             load_forest_kernel()
         _freeze_startup_objects()
+        ok = False
         try:
             if a.mcap:
                 _serve_mcap(a, an, stop)
             else:
                 _serve_zenoh(a, session, an, out, stop, group)
+            ok = True
         finally:
             an.close()
-            out.close()
+            out.close(ok)
     finally:
         if session is not None:
             session.close()

@@ -375,6 +375,16 @@ def test_hostile_messages_are_one_line_naming_file_topic_and_message(tmp_path, p
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "o.rrd").exists()
 
 
+def test_analyze_mcap_that_fails_keeps_the_file_already_at_record(tmp_path):
+    bad, keep = tmp_path / "bad.mcap", tmp_path / "keep.mcap"
+    _with_bad_pose(bad, _sec_2_62)
+    keep.write_bytes(b"an older file")
+    r = call("analyze", "--mcap", str(bad), "--record", str(keep))
+    one_error((r.returncode, r.stdout, r.stderr), str(bad), "/pag/hiro/pose message 5")
+    assert keep.read_bytes() == b"an older file"
+    no_partial_files(tmp_path)
+
+
 def test_recover_leaves_out_an_invalid_message_so_the_run_reads_again(tmp_path):
     bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
     _with_bad_pose(bad, _sec_2_62)
