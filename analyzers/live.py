@@ -814,7 +814,6 @@ def serve(a, models: dict | None, encoding) -> int:
     import json
     import sys
 
-    from pagstream.encoders import load_kernels
     from pagstream.recorders.commands import stop_event
 
     stop = stop_event()
@@ -843,12 +842,7 @@ def serve(a, models: dict | None, encoding) -> int:
             fit_check=not a.mcap, strict=bool(getattr(a, "strict", False)),  # --mcap checks the files first
             on_evict=out.forget,
         )  # fmt: skip
-        load_kernels()  # before the first pose arrives
-        if models and "kind" in models:
-            from pagstream.kind import load_forest_kernel
-
-            load_forest_kernel()
-        _freeze_startup_objects()
+        _load_kernels(models)
         ok = False
         try:
             if a.mcap:
@@ -871,6 +865,19 @@ def serve(a, models: dict | None, encoding) -> int:
     if an.error is not None:  # --strict: a robot's first run did not fit the models
         raise an.error
     return 3 if getattr(a, "ros2", False) and stats["totals"].get("lost") else 0  # rmw_zenoh's sequence gaps
+
+
+def _load_kernels(models: dict | None) -> None:
+    """Compile or load the encoder's (and the kind forests') kernels before the first pose arrives,
+    then take every start-up object out of the garbage collector's reach."""
+    from pagstream.encoders import load_kernels
+
+    load_kernels()
+    if models and "kind" in models:
+        from pagstream.kind import load_forest_kernel
+
+        load_forest_kernel()
+    _freeze_startup_objects()
 
 
 def _freeze_startup_objects() -> None:
