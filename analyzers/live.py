@@ -148,7 +148,7 @@ class Analyzer:
         self._names = dcc_names(p_from_size(base))
         behavior = (models or {}).get("behavior")
         self._known = set(behavior.tracker.states_) if behavior is not None and behavior.tracker else None
-        self._unknown: set[str] = set()  # behavior names already warned about (bounded below)
+        self._unknown: set[tuple[str, str]] = set()  # (robot, behavior) already warned about (bounded below)
         self.resumed: set[str] = set()
         self._defer = defer_annotations and bool(models)
         self._later: dict[str, dict[int, tuple[Any, int]]] = {}  # robot -> sample -> (attachment, log time)
@@ -475,8 +475,10 @@ class Analyzer:
                     self.fault(robot, r.kind, r.detail, r.count)
             elif kind is rec.Transition:
                 self._check_behavior(robot, r.behavior)
-                if self._fit is not None and robot in self._fit:
-                    self._fit[robot][2].append((r.t_ns, r.behavior))
+                if self._fit is not None and robot not in self._fitted:
+                    entry = self._fit_entry(robot)  # a run's first transition comes before its poses
+                    if entry is not None:
+                        entry[2].append((r.t_ns, r.behavior))
                 if sink is not None:
                     sink.log_transition(robot, sample, r.t_ns, r.behavior)
             elif sink is not None and kind is rec.Wrench:
@@ -521,13 +523,19 @@ class Analyzer:
     def _log(self, robot: str, t_ns: int, text: str, level: str, log_time: int) -> None:
         self._out(robot, rec.Log(t_ns, text, level), log_time)
 
+    def _fit_entry(self, robot: str) -> list | None:
+        """``[times, positions, transitions]`` kept of a robot's first run (None past ``FIT_MAX_ROBOTS``:
+        robots come from the network)."""
+        kept = self._fit.get(robot)
+        if kept is None and len(self._fit) < FIT_MAX_ROBOTS:
+            kept = self._fit[robot] = [[], [], []]
+        return kept
+
     def _keep_for_fit(self, robot: str, poses: list) -> None:
         """Times and positions of a robot's first run, for ``_check_fit`` (at most ``FIT_MAX_POSES``)."""
-        kept = self._fit.get(robot)
+        kept = self._fit_entry(robot)
         if kept is None:
-            if len(self._fit) >= FIT_MAX_ROBOTS:  # bounded: robots come from the network
-                return
-            kept = self._fit[robot] = [[], [], []]
+            return
         room = FIT_MAX_POSES - len(kept[0])
         for pose, _, _ in poses[: max(room, 0)]:
             kept[0].append(pose.t_ns)
@@ -569,10 +577,11 @@ class Analyzer:
         log.warning("%s", line)
 
     def _check_behavior(self, robot: str, name: str) -> None:
-        """Warn once per name when a robot's transitions name a behavior the model never saw."""
-        if self._known is None or name in self._known or name in self._unknown or len(self._unknown) >= 100:
+        """Warn once per robot and name when a robot's transitions name a behavior the model never saw."""
+        key = (robot, name)
+        if self._known is None or name in self._known or key in self._unknown or len(self._unknown) >= 1000:
             return
-        self._unknown.add(name)
+        self._unknown.add(key)
         log.warning(
             "robot %s: behavior %r is not one the model knows (%s): its annotations cannot name it",
             robot, name[:60], ", ".join(sorted(self._known)),

@@ -531,6 +531,40 @@ def test_a_robot_whose_first_run_does_not_fit_the_models_is_warned_about_once(ca
             assert "behavior (" in lines[0] and "behavior.pagmodel)" in lines[0], lines[0]  # the files are named
 
 
+def test_a_first_behavior_the_model_never_saw_is_warned_per_robot_and_strict_stops(caplog):
+    """A run's first transition comes before its first pose: the first-run fit check sees it too
+    (it did not, so a task whose first phase the model never saw was not warned about, nor refused
+    with ``--strict``), and the per-name warning is said once for each robot that uses the name."""
+    import logging
+
+    from pagstream.analyzers.live import Analyzer
+    from pagstream.analyzers.model_files import load_models
+
+    models = load_models()
+    first = read_run(FOUR[0]).transitions[0][1]
+    msgs = []
+    for key, data, _, _ in _replayed([FOUR[0]], faults=False):
+        stream = key.rsplit("/", 1)[1]
+        if stream == "transition" and json.loads(data)["behavior"] == first:
+            data = data.replace(first.encode(), b"travel")
+        msgs += [(f"pag/{robot}/{stream}", data, None, None) for robot in ("A", "B")]
+    for strict in (False, True):
+        caplog.clear()
+        an = Analyzer(models=models, defer_annotations=True, fit_check=True, strict=strict)
+        with caplog.at_level(logging.WARNING, logger="pagstream"):
+            an.handle_many(msgs)
+            while an.annotate_some():
+                pass
+            an.close()
+        said = [r.getMessage() for r in caplog.records]
+        assert sum("behavior 'travel' is not one the model knows" in m for m in said) == 2, said
+        fit = [m for m in said if "first run" in m]
+        if strict:
+            assert fit == [] and "travel" in str(an.error) and "--strict" in str(an.error)
+        else:
+            assert an.error is None and len(fit) == 2 and all("travel" in m for m in fit), fit
+
+
 def test_a_message_over_zenohs_size_limit_never_reaches_the_analyzer_and_is_counted_lost(tmp_path):
     """zenoh drops a message longer than ``transport/link/rx/max_message_size`` (1 GiB by default)
     before any callback, and the link stays up: the analyzer never sees it, and a sender that
