@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import textwrap
 from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar
 
@@ -128,7 +129,7 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
         try:
             obj = json.loads(bytes(data) if not isinstance(data, str) else data)
         except (ValueError, UnicodeDecodeError, RecursionError) as err:
-            raise DecodeError(f"not JSON: {str(err)[:80]}") from None
+            raise DecodeError(f"not JSON: {textwrap.shorten(str(err), 100, placeholder=' ...')}") from None
     if type(obj) is not dict:
         raise DecodeError(f"expected a JSON object, got {type(obj).__name__}")
     return obj
