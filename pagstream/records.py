@@ -260,8 +260,16 @@ class _WrenchMsg(msgspec.Struct, gc=False):
     torque: _WrenchVec3
 
 
+class _BatchMsg(msgspec.Struct, gc=False):
+    timestamps: list[_Stamp]
+    positions: list[tuple[float, float, float]]
+    orientations: list[tuple[float, float, float, float]] | None = None
+    frame_id: str = ""
+
+
 _DECODE_POSE = msgspec.json.Decoder(_PoseMsg).decode
 _DECODE_WRENCH = msgspec.json.Decoder(_WrenchMsg).decode
+_DECODE_BATCH = msgspec.json.Decoder(_BatchMsg).decode
 _WIRE_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
 _MAX_SEC = 9_000_000_000  # the typed path's bound; later seconds take the full check (int64 ns)
 
@@ -426,6 +434,27 @@ class PoseBatch:
             raise DecodeError("frame_id must be a string")
         return cls(t, xyz, quat, frame)
 
+    @classmethod
+    def from_bytes(cls, data: bytes) -> PoseBatch:
+        """``from_json(loads(data))`` (the same record, the same DecodeError), typed decoding for a
+        well-formed message (see ``Pose.from_bytes``): no intermediate dicts, one array per field."""
+        try:
+            m = _DECODE_BATCH(data)
+        except _WIRE_ERRORS:
+            return cls.from_json(loads(data))
+        stamps, ori = m.timestamps, m.orientations
+        n = len(stamps)
+        if not (
+            0 < n <= MAX_BATCH
+            and len(m.positions) == n
+            and (ori is None or len(ori) == n)
+            and all(0 <= s.sec < _MAX_SEC and 0 <= s.nsec < 1_000_000_000 for s in stamps)
+        ):
+            return cls.from_json(loads(data))
+        t = np.array([s.sec * 1_000_000_000 + s.nsec for s in stamps], np.int64)
+        quat = None if ori is None else np.array(ori, np.float64)
+        return cls(t, np.array(m.positions, np.float64), quat, m.frame_id)
+
 
 @dataclass(slots=True)
 class Transition:
@@ -524,6 +553,17 @@ class Wrench:
         if not (0 <= sec < _MAX_SEC and 0 <= nsec < 1_000_000_000):
             return cls.from_json(loads(data))
         return cls(sec * 1_000_000_000 + nsec, (f.x, f.y, f.z), (t.x, t.y, t.z))
+
+    @staticmethod
+    def check_bytes(data: bytes) -> bool:
+        """Whether ``from_bytes(data)`` gives a record by its typed path, without making the record:
+        True for a well-formed wrench (what a consumer that only counts wrenches needs to know);
+        False when only ``from_bytes`` can say (it may still accept: NaN tokens, ints beyond 64 bits)."""
+        try:
+            ts = _DECODE_WRENCH(data).timestamp
+        except _WIRE_ERRORS:
+            return False
+        return 0 <= ts.sec < _MAX_SEC and 0 <= ts.nsec < 1_000_000_000
 
 
 @dataclass(slots=True)

@@ -105,22 +105,29 @@ def test_a_batch_is_its_poses():
     assert [p.t_ns for p in b.poses()] == [1, 2, 3] and np.array_equal(b.quat, np.tile([0, 0, 0, 1.0], (3, 1)))
 
 
-@pytest.mark.parametrize("cls", [rec.Pose, rec.Wrench])
+@pytest.mark.parametrize("cls", [rec.Pose, rec.Wrench, rec.PoseBatch])
 def test_the_typed_parser_gives_what_the_dict_parser_gives(cls):
     """``from_bytes`` (the live path's typed decoding) returns the record, or raises the error,
     that ``from_json(loads(...))`` gives, for well-formed and mangled payloads alike: wrong types,
-    missing fields, out-of-range and beyond-int64 stamps, NaN tokens, ints for floats, garbage."""
+    missing fields, out-of-range and beyond-int64 stamps, NaN tokens, ints for floats, garbage,
+    (batches) rows of the wrong length or count. ``Wrench.check_bytes`` says yes only to a wrench
+    ``from_bytes`` accepts."""
     import random
 
     def outcome(parse, data: bytes):
         try:
-            return "ok", parse(data)
+            r = parse(data)
         except DecodeError as err:
             return "error", str(err)
+        if cls is rec.PoseBatch:  # arrays (NaN included) compared by their text
+            return "ok", repr((r.t_ns.tolist(), r.xyz.tolist(), r.quat.tolist(), r.frame_id))
+        return "ok", r
 
-    example = EXAMPLES[cls.STREAM].to_json()
-    paths = [p for p in _leaf_paths(example) if p[0] != "frame_id" or cls is rec.Pose]
+    batch = rec.PoseBatch([1, 2, 3], [[0.1, -0.2, 0.3]] * 3, [[0.0, 0.0, 0.6, 0.8]] * 3, "world")
+    example = (batch if cls is rec.PoseBatch else EXAMPLES[cls.STREAM]).to_json()
+    paths = [p for p in _leaf_paths(example) if p[0] != "frame_id" or cls is not rec.Wrench]
     values = [0, 1, -1, 1.5, True, None, "a", 10**20, 2**63, 9_000_000_000, 8_999_999_999, 999_999_999, 10**9, [], {}]
+    values += [[1.0, 2.0, 3.0], [1, 2, 3, 4], [[0.5, 0.5, 0.5]]]
     rng = random.Random(0)
     n_ok = 0
     for _ in range(3000):
@@ -129,10 +136,10 @@ def test_the_typed_parser_gives_what_the_dict_parser_gives(cls):
             *head, last = rng.choice(paths)
             node = d
             for k in head:
-                node = node.get(k) if isinstance(node, dict) else None
-            if isinstance(node, dict):
+                node = node[k] if isinstance(node, dict | list) and k in _keys(node) else None
+            if isinstance(node, dict | list) and last in _keys(node):
                 if rng.random() < 0.2:
-                    node.pop(last, None)
+                    node.pop(last)
                 else:
                     node[last] = json.loads(json.dumps(rng.choice(values)))
         data = json.dumps(d).encode()
@@ -143,14 +150,20 @@ def test_the_typed_parser_gives_what_the_dict_parser_gives(cls):
         got = outcome(cls.from_bytes, data)
         assert got == outcome(lambda b: cls.from_json(rec.loads(b)), data), data
         n_ok += got[0] == "ok"
+        if cls is rec.Wrench and rec.Wrench.check_bytes(data):
+            assert got[0] == "ok", data
     assert 100 < n_ok < 2900  # both accepted and refused payloads were compared
 
 
+def _keys(node: dict | list) -> range | dict:
+    return range(len(node)) if isinstance(node, list) else node
+
+
 def _leaf_paths(d: dict, prefix: tuple = ()) -> list[tuple]:
-    out = [prefix + (k,) for k in d]
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out += _leaf_paths(v, prefix + (k,))
+    out = [prefix + (k,) for k in _keys(d)]
+    for k in _keys(d):
+        if isinstance(d[k], dict | list):
+            out += _leaf_paths(d[k], prefix + (k,))
     return out
 
 
