@@ -202,6 +202,7 @@ class Analyzer:
         counted: dict[str, tuple[str, list]] = {}  # key -> (robot, its attachments in order)
         routes, seen, parsers = self._routes, self._seen, self._parsers if self.record is None else {}
         skip_wrench = self.sink is None and not self._kind_reads_wrench  # checked and counted only
+        check_wrench = rec.Wrench.check_bytes if skip_wrench and self.record is None else None
         for key, data, log_time, att in messages:
             route = routes.get(key) or self._route(key)
             if route is None or not route[2]:
@@ -218,6 +219,8 @@ class Analyzer:
                 else:
                     c[1].append(att)
             seen[robot] = now
+            if check_wrench is not None and stream == "wrench" and check_wrench(data):
+                continue  # well-formed, and nothing reads it: counted above, no record made
             try:
                 parse = parsers.get(stream)
                 try:
@@ -537,9 +540,10 @@ class Analyzer:
         if kept is None:
             return
         room = FIT_MAX_POSES - len(kept[0])
-        for pose, _, _ in poses[: max(room, 0)]:
-            kept[0].append(pose.t_ns)
-            kept[1].append(pose.xyz)
+        if room > 0:
+            some = [pose for pose, _, _ in poses[:room]]
+            kept[0] += [pose.t_ns for pose in some]
+            kept[1] += [pose.xyz for pose in some]
 
     def _check_fit(self, robot: str) -> None:
         """A robot's first run against the models' training (``check_fit``): one warning line when it

@@ -292,6 +292,34 @@ def _replayed(paths, faults: bool, loops: int = 1) -> list[tuple[str, bytes, Non
     return msgs
 
 
+def test_wrenches_nothing_reads_are_counted_and_refused_as_parsed_ones():
+    """Without a consumer of wrenches (no Rerun view, a kind model without wrench columns) a
+    wrench is only checked (``Wrench.check_bytes``): the same messages received, the same ones
+    refused under the same fault, as when every wrench is parsed (``--record`` parses them)."""
+    from pagstream.analyzers.live import Analyzer
+    from pagstream.recorders.zenoh_io import pack_attachment
+
+    good = rec.dumps(rec.Wrench(5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3)).to_json())
+    payloads = [
+        good,
+        good.replace(b'"x":1.0', b'"x":NaN', 1),  # not JSON, but accepted (a non-finite force)
+        good.replace(b'"x":1.0', b'"x":1', 1),  # an int for a float
+        good.replace(b'"sec":0', b'"sec":10000000000', 1),  # beyond int64 ns: refused
+        b'{"force":1}',
+        b"{not json",
+        good.replace(b'"sec":0', b'"sec":9000000000', 1),  # past the typed path's bound, still valid
+    ]
+
+    def counters(**kw):
+        an = Analyzer(**kw)
+        an.handle_many([("pag/a/wrench", d, 0, pack_attachment(i, 3)) for i, d in enumerate(payloads)])
+        return an.totals()
+
+    checked, parsed = counters(), counters(record=lambda k, d, t: None)
+    assert checked["faults"] == {"bad fields": 2, "garbage": 1}, checked["faults"]
+    assert checked["received"] == len(payloads) and checked == parsed
+
+
 def test_a_drained_queue_gives_what_one_message_at_a_time_gives_faults_included():
     """``handle_many`` takes a robot's consecutive poses as one batch: for any burst size the
     outputs of every robot, the send time each output carries (that of the pose that completed
