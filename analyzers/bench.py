@@ -15,6 +15,7 @@ import numpy as np
 
 from pagstream.dcc import dcc_base, p_from_size
 from pagstream.encoders import DEFAULT_STEP, encode, make_encoder
+from pagstream.options import step_text
 
 __all__ = ["floor_encode", "best_time", "bench_encoders", "format_bench"]
 
@@ -260,7 +261,7 @@ def format_training(res: dict[str, Any]) -> str:
         return "  training: no run with transitions"
     return (
         f"  training (behavior):     {res['train_behavior_s']:7.2f} s for {res['train_runs']} runs,"
-        f" {res['train_samples']:,} samples (step {res['train_step_m'] * 1000:g} mm chosen from them)"
+        f" {res['train_samples']:,} samples (step {step_text(res['train_step_m'])} chosen from them)"
         f" = {res['train_vs_encode']:.0f} x encoding the same runs ({res['train_encode_same_runs_s'] * 1000:.1f} ms)"
     )
 

@@ -106,7 +106,8 @@ def demo(a: argparse.Namespace) -> int:
             paths, targets=targets, encoding=enc, recording_id="pagstream-demo", models=models, strict=a.strict,
         )  # fmt: skip
     base, step = enc.base, enc.step
-    print(f"{len(rep.runs)} bundled runs, {rep.runs[0].encoder}/DCC{base}, step {step * 1000:g} mm, rolling classifier")
+    how = f"{rep.runs[0].encoder}/DCC{base}, step {options.step_text(step)}"
+    print(f"{len(rep.runs)} bundled runs, {how}, rolling classifier")
     print(
         f"{'run':<32} {'set':<13} {'outcome':<8} {'predicted':<9} {'behavior':>8} {'dur s':>6} {'symbols':>7}"
         "  per behavior"
@@ -309,7 +310,7 @@ def train(a: argparse.Namespace) -> int:
     print(
         f"wrote {a.output}: {a.task} model on {model.n_samples} samples from {len(runs)} runs, "
         f"classes {', '.join(model.classes)}, params {meta['params'] or 'default'}; "
-        f"step {task.step * 1000:g} mm ({how}), jumps above {task.max_speed:.3g} m/s"
+        f"step {options.step_text(task.step)} ({how}), jumps above {task.max_speed:.3g} m/s"
     )
     return 0
 

@@ -21,6 +21,7 @@ from pagstream.dataset import EXTRAS, LabelledRun, dedupe_runs, feature_matrix, 
 from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
 from pagstream.errors import InputError
 from pagstream.features import SymbolAligner
+from pagstream.options import step_text
 from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
 from pagstream.recorders.sources import read_runs
 from pagstream.run import Run, behavior_at
@@ -107,13 +108,13 @@ def encoding_summary(
 
 def format_encoding_summary(summary: dict[str, Any]) -> str:
     """One line: ``encoding: 12 runs, step 2 mm, jumps above 2 m/s: 1 jump bridged (1 run); ...``."""
-    step_text = f"step {summary['step_m'] * 1000:g} mm"
+    step = f"step {step_text(summary['step_m'])}"
     said = []
     for k, f in summary["faults"].items():
         if f["samples"]:
             what = "sample(s) bridged as jumps" if k == "jumps" else f"sample(s) refused ({k.replace('_', ' ')})"
             said.append(f"{f['samples']} {what} in {f['runs']} run(s)")
-    head = f"encoding: {summary['runs']} runs, {step_text}, jumps above {summary['max_speed_m_s']:g} m/s"
+    head = f"encoding: {summary['runs']} runs, {step}, jumps above {summary['max_speed_m_s']:g} m/s"
     line = f"{head}: {'; '.join(said) if said else 'no sample bridged or refused'}"
     silent = summary.get("runs_without_symbols", 0)
     if silent:

@@ -11,7 +11,7 @@ from pagstream import records as rec
 from pagstream.classifiers import RollingClassifier
 from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar
 from pagstream.kind import KindTracker
-from pagstream.options import Encoding
+from pagstream.options import Encoding, step_text
 from pagstream.pipeline import RobotPipeline, RunResult, analyze_run
 from pagstream.recorders.mcap_io import McapRecordWriter, iter_messages, read_metadata
 from pagstream.recorders.sources import read_runs
@@ -104,7 +104,7 @@ def format_encoded(e: AnalyzedRun) -> str:
     """Human-readable grammar: one line per behavior segment."""
     head = (
         f"{e.run.run_id} ({e.run.robot}, {e.run.source or 'unknown set'}, outcome {e.run.outcome or '?'}): "
-        f"{e.encoder}/DCC{e.base}, step {e.step * 1000:g} mm, {e.grammar.symbol.size} symbols"
+        f"{e.encoder}/DCC{e.base}, step {step_text(e.step)}, {e.grammar.symbol.size} symbols"
     )
     skipped = {k: v for k, v in e.stats.items() if k not in ("samples", "accepted") and v}
     if skipped:

@@ -14,7 +14,18 @@ from .errors import UsageError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["recordings", "encoder", "models", "ros", "zenoh", "rerun", "deprecated", "encoding", "Encoding"]
+__all__ = [
+    "recordings",
+    "encoder",
+    "models",
+    "ros",
+    "zenoh",
+    "rerun",
+    "deprecated",
+    "encoding",
+    "Encoding",
+    "step_text",
+]
 
 
 def recordings(p: argparse.ArgumentParser, *, required: bool = True) -> None:
@@ -44,6 +55,19 @@ def _positive(text: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise argparse.ArgumentTypeError(f"expected a positive number, not {text!r}")
     return v
+
+
+_LENGTH_UNITS = ((1e3, 1e3, "km"), (1.0, 1.0, "m"), (1e-4, 1e-3, "mm"), (0.0, 1e-6, "µm"))
+"""``(from, metres per unit, unit)``: km from 1 km, m from 1 m, mm from 0.1 mm, µm below."""
+
+
+def step_text(metres: float) -> str:
+    """A unit step (m) as people read it, at every scale ``--step`` accepts: ``0.5 µm``, ``1 mm``,
+    ``2.5 m``, ``100 km`` (never ``1e+08 mm``); the one format of every command's encoding line."""
+    for floor, scale, unit in _LENGTH_UNITS:
+        if abs(metres) >= floor:
+            return f"{metres / scale:.6g} {unit}"
+    return f"{metres:g} m"  # NaN
 
 
 def _step(text: str) -> float:
