@@ -18,7 +18,7 @@ from sklearn.svm import SVC, LinearSVC
 
 from pagstream.classifiers import RollingClassifier
 from pagstream.dataset import EXTRAS, LabelledRun, dedupe_runs, feature_matrix, task_samples
-from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
+from pagstream.encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_SPEED, DEFAULT_STEP
 from pagstream.errors import InputError
 from pagstream.features import SymbolAligner
 from pagstream.options import step_text
@@ -78,13 +78,29 @@ def label_runs(
     for r in runs:
         stats: dict[str, int] = {}
         grammar = r.encode(encoder, base, step, max_speed=speed, stats=stats)
+        stats["duplicate"] = _duplicate_stamps(r)
+        stats["backwards"] -= stats["duplicate"]
         faults = {k: int(stats[k]) for k in ENCODING_FAULTS if stats.get(k)}
         out.append(LabelledRun(r, grammar, step, faults))
     return dedupe_runs(out)
 
 
-ENCODING_FAULTS = ("jumps", "backwards", "nonfinite", "out_of_range")
-"""The encoder's counters that are faults: samples bridged (``jumps``) or refused (the others)."""
+ENCODING_FAULTS = ("jumps", "duplicate", "backwards", "nonfinite", "out_of_range")
+"""The encoder's counters that are faults: samples bridged (``jumps``) or refused (the others;
+``duplicate`` and ``backwards`` as the pipeline and ``review`` name them: the encoder counts both
+as ``backwards``)."""
+
+
+def _duplicate_stamps(run: Run) -> int:
+    """How many of the samples the encoder refuses as not later than the last accepted one have
+    exactly its time (a repeated stamp: ``duplicate``, not ``backwards``). The encoder accepts a
+    finite in-range sample later than every earlier such sample, so that maximum is the last
+    accepted time."""
+    ok = np.all(np.abs(run.xyz) <= DEFAULT_MAX_COORDINATE, axis=1)  # NaN fails too
+    t = run.t[ok]
+    if t.size < 2:
+        return 0
+    return int(np.count_nonzero(t[1:] == np.maximum.accumulate(t)[:-1]))
 
 
 def encoding_summary(
