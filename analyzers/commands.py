@@ -365,17 +365,29 @@ def _ks(text: str) -> list[int]:
 
 
 def _protocol(a: argparse.Namespace, paths: list[Path]) -> dict:
+    """``evaluate --protocol paper``: the runs encoded as ``train`` on all of them would (unit step
+    and jump speed chosen from them unless given: one choice, every fold's grammars are cut from
+    the same encoding), then the table."""
+    from pagstream.recorders.sources import read_runs
+    from pagstream.task import Task
+
     from . import evaluate as ev
 
     ks = [2, 5, 10] if a.quick else a.ks
     repeats = 3 if a.quick else a.repeats
-    enc = options.encoding(a, None)
-    by_enc = {e: ev.load_labelled(paths, e, enc.base, enc.step, enc.max_speed) for e in a.encoders.split(",")}
+    raw = [r for p in paths for r in read_runs(p)]
+    task = Task.from_runs(raw, step=a.step, max_speed=a.max_speed)
+    by_enc = {e: ev.label_runs(raw, e, a.base, task.step, task.max_speed) for e in a.encoders.split(",")}
+    runs = next(iter(by_enc.values()))
+    faults, symbols = [lr.faults for lr in runs], [lr.grammar.symbol.size for lr in runs]
+    how = _chosen(a, "from all the recordings")
+    encoding = ev.encoding_summary(faults, task.step, task.max_speed, symbols, how)
     rows = ev.protocol(by_enc, base=a.base, ks=ks, repeats=repeats, progress=not a.json, n_jobs=a.jobs)
     if not a.json:
         print(f"paper protocol: k-fold CV for k in {ks[0]}..{ks[-1]} ({len(ks)} values), {repeats} shuffles each")
+        print(ev.format_encoding_summary(encoding))
         print(ev.format_protocol(rows))
-    return {"ks": list(ks), "repeats": repeats, "paper": ev.PAPER, "rows": rows}
+    return {"ks": list(ks), "repeats": repeats, "paper": ev.PAPER, "rows": rows, "encoding": encoding}
 
 
 def _model_scores(a: argparse.Namespace, models: dict, runs: list) -> dict:
@@ -427,6 +439,16 @@ def _encoding_report(a: argparse.Namespace, out: dict, runs, enc) -> None:
         print(ev.format_encoding_summary(out["encoding"]))
 
 
+def _chosen(a: argparse.Namespace, where: str) -> str:
+    """How the step and jump speed of an encoding line were set: given, or chosen ``where`` as
+    ``train`` chooses them."""
+    given = [n for n, v in (("step", a.step), ("jump speed", a.max_speed)) if v]
+    if len(given) == 2:
+        return "step and jump speed given"
+    chosen = " and ".join(n for n in ("step", "jump speed") if n not in given)
+    return f"{chosen} chosen {where}, as train does" + (f"; {given[0]} given" if given else "")
+
+
 def evaluate(a: argparse.Namespace) -> int:
     from pagstream.training import expected_fit_warnings
 
@@ -453,10 +475,11 @@ def evaluate(a: argparse.Namespace) -> int:
                     else f"--cv: cross-validation needs 2 distinct runs or more; {', '.join(a.recordings)}: {len(runs)}"
                 )
             out["online_cv"] = ev.cross_validated_online(
-                runs, encoder=enc.encoder.upper(), base=enc.base, step=enc.step, max_speed=enc.max_speed, folds=a.cv
+                runs, encoder=enc.encoder, base=enc.base, step=a.step, max_speed=a.max_speed, folds=a.cv
             )
-            _encoding_report(a, out, runs, enc)
+            out["encoding"] = {**out["online_cv"].pop("encoding"), "how": _chosen(a, "from each fold's training runs")}
             if not a.json:
+                print(ev.format_encoding_summary(out["encoding"]))
                 print(ev.format_online(out["online_cv"]))
         elif a.model is not None or a.online:
             from .model_files import check_fit

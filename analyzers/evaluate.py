@@ -104,12 +104,17 @@ def _duplicate_stamps(run: Run) -> int:
 
 
 def encoding_summary(
-    faults: Sequence[dict[str, int]], step: float, max_speed: float | None, symbols: Sequence[int] = ()
+    faults: Sequence[dict[str, int]],
+    step: float | Sequence[float],
+    max_speed: float | Sequence[float] | None,
+    symbols: Sequence[int] = (),
+    how: str = "",
 ) -> dict[str, Any]:
     """What the encoding did to some runs, for a report: the step (m), the jump speed (m/s), per
     fault (one dict of counts per run: ``jumps`` bridged, any other kind refused) the samples and
     the runs it hit (a bridged jump is a change of reference, not motion), and how many runs gave no
-    symbol (``symbols``: each run's count; a step longer than a run's path says nothing about it)."""
+    symbol (``symbols``: each run's count; a step longer than a run's path says nothing about it).
+    ``step`` and ``max_speed`` may be one value per CV fold; ``how`` says where they came from."""
     out: dict[str, dict[str, int]] = {"jumps": {"samples": 0, "runs": 0}}
     for run in faults:
         for k, v in run.items():
@@ -119,18 +124,31 @@ def encoding_summary(
                 f["runs"] += 1
     speed = DEFAULT_MAX_SPEED if max_speed is None else max_speed
     silent = sum(1 for n in symbols if n == 0)
-    return {"runs": len(faults), "step_m": step, "max_speed_m_s": speed, "faults": out, "runs_without_symbols": silent}
+    said = {"runs": len(faults), "step_m": step, "max_speed_m_s": speed, "faults": out, "runs_without_symbols": silent}
+    return {**said, "how": how} if how else said
+
+
+def _values_text(v: float | Sequence[float], fmt) -> str:
+    """One value, or one per fold (``2 mm``; ``2 mm in every fold``; ``2 mm / 2.5 mm by fold``)."""
+    if not isinstance(v, list | tuple):
+        return fmt(v)
+    if len(set(v)) == 1:
+        return f"{fmt(v[0])} in every fold"
+    return f"{' / '.join(fmt(x) for x in v)} by fold"
 
 
 def format_encoding_summary(summary: dict[str, Any]) -> str:
     """One line: ``encoding: 12 runs, step 2 mm, jumps above 2 m/s: 1 jump bridged (1 run); ...``."""
-    step = f"step {step_text(summary['step_m'])}"
+    step = f"step {_values_text(summary['step_m'], step_text)}"
     said = []
     for k, f in summary["faults"].items():
         if f["samples"]:
             what = "sample(s) bridged as jumps" if k == "jumps" else f"sample(s) refused ({k.replace('_', ' ')})"
             said.append(f"{f['samples']} {what} in {f['runs']} run(s)")
-    head = f"encoding: {summary['runs']} runs, {step}, jumps above {summary['max_speed_m_s']:g} m/s"
+    speed = _values_text(summary["max_speed_m_s"], lambda v: f"{v:g} m/s")
+    head = f"encoding: {summary['runs']} runs, {step}, jumps above {speed}"
+    if summary.get("how"):
+        head += f" ({summary['how']})"
     line = f"{head}: {'; '.join(said) if said else 'no sample bridged or refused'}"
     silent = summary.get("runs_without_symbols", 0)
     if silent:
@@ -453,6 +471,7 @@ def summarize(per_run: list[dict[str, Any]]) -> dict[str, Any]:
     delays = [d for r in per_run for d in r["delays_s"]]
     failed = [r for r in per_run if "lead_s" in r]
     kinds = [r["kind"] for r in per_run if "kind" in r]
+    scored = [r for r in per_run if r["threshold"] is not None]  # runs an outcome model saw
     return {
         "runs": len(per_run),
         "kind_runs": len(kinds),
@@ -474,10 +493,11 @@ def summarize(per_run: list[dict[str, Any]]) -> dict[str, Any]:
         "transition_delay_s_median": float(np.median(delays)) if delays else None,
         "transitions_detected": len(delays),
         "final_outcome_accuracy": (
-            mean(r["final"] == r["outcome"] for r in per_run if r["outcome"])
-            if any(r["final"] for r in per_run)
+            mean(r["final"] == r["outcome"] for r in scored if r["outcome"])
+            if any(r["final"] for r in scored)
             else None
         ),
+        "outcome_runs": len(scored),
         "failure_lead_s_mean": mean(r["lead_s"] for r in failed),
         "failure_lead_s_by_source": {
             src: mean(r["lead_s"] for r in failed if r["source"] == src)
@@ -505,34 +525,65 @@ def cross_validated_online(
     *,
     encoder: str,
     base: int,
-    step: float,
-    max_speed: float = DEFAULT_MAX_SPEED,
+    step: float | None = None,
+    max_speed: float | None = None,
     folds: int = 5,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Online metrics with models trained on the other folds' runs only (dev-data estimate), with
-    the encoding the runs were labelled with; ``threshold`` is then the folds' mean. ``progress``:
-    a bar on stderr (a TTY only), three steps per fold (two models trained, the held-out runs)."""
+    """Online metrics with models trained on the other folds' runs only (dev-data estimate);
+    ``threshold`` is then the folds' mean. The step (m) and jump speed (m/s) not given are chosen
+    from each fold's training runs, as ``train`` on them would (``fold_encodings``); ``encoding``
+    is what that did to each run where it was held out. The outcome model is trained only in
+    folds whose training runs have both outcomes: the outcome figures cover the other folds'
+    held-out runs (``folds_without_outcome`` counts the rest). ``progress``: a bar on stderr (a
+    TTY only), three steps per fold (two models trained, the held-out runs)."""
     from sklearn.model_selection import KFold
 
     from pagstream.progress import bar
-    from pagstream.training import fit_task
+    from pagstream.task import Task
 
-    rows = []
+    rows, encodings, faults, symbols, skipped = [], [], [], [], 0
     with bar(desc="online cv", unit="step", total=3 * folds, enabled=progress) as steps:
         for k, (tr, te) in enumerate(KFold(folds, shuffle=True, random_state=0).split(np.arange(len(runs)))):
-            train, models = [runs[i] for i in tr], {}
-            tasks = ["behavior", "outcome"]
-            if len({lr.run.kind for lr in train if lr.run.outcome == "failure" and lr.run.kind}) > 1:
-                tasks.append("kind")
-            for t in tasks:
-                steps.set_postfix_str(f"fold {k + 1}/{folds}: training the {t} model on {len(train)} runs")
-                models[t] = fit_task(train, t, encoder=encoder, base=base, step=step, max_speed=max_speed)
-                steps.update(1 if t != "kind" else 0)
-            steps.set_postfix_str(f"fold {k + 1}/{folds}: online on {len(te)} held-out runs")
-            rows.extend(online_metrics(models, [runs[i] for i in te])["per_run"])
+            train_runs = [runs[i].run for i in tr]
+            task = Task.from_runs(train_runs, step=step, max_speed=max_speed)
+            enc = (encoder, base, task.step, task.max_speed)
+            encodings.append({"step_m": task.step, "max_speed_m_s": task.max_speed})
+            train, held = label_runs(train_runs, *enc), label_runs([runs[i].run for i in te], *enc)
+            faults += [lr.faults for lr in held]
+            symbols += [lr.grammar.symbol.size for lr in held]
+            models = _fold_models(train, enc, steps, f"fold {k + 1}/{folds}")
+            skipped += "outcome" not in models
+            steps.set_postfix_str(f"fold {k + 1}/{folds}: online on {len(held)} held-out runs")
+            rows.extend(online_metrics(models, held)["per_run"])
             steps.update()
-    return {**summarize(rows), "folds": folds}
+    out = {**summarize(rows), "folds": folds, "folds_without_outcome": skipped, "fold_encodings": encodings}
+    out["encoding"] = encoding_summary(
+        faults, [e["step_m"] for e in encodings], [e["max_speed_m_s"] for e in encodings], symbols
+    )
+    return out
+
+
+def _fold_models(train: Sequence[LabelledRun], enc: tuple, steps, fold: str) -> dict[str, TaskModel]:
+    """One fold's models: behavior always, outcome when the training runs have both outcomes,
+    kind when their failures have two kinds or more (``enc``: encoder, base, step, max_speed)."""
+    from pagstream.training import fit_task
+
+    encoder, base, step, max_speed = enc
+    tasks = ["behavior"]
+    if len({lr.run.outcome for lr in train if lr.run.outcome}) > 1:
+        tasks.append("outcome")
+    else:
+        steps.set_postfix_str(f"{fold}: no outcome model (the training runs have one outcome class or none)")
+        steps.update()
+    if len({lr.run.kind for lr in train if lr.run.outcome == "failure" and lr.run.kind}) > 1:
+        tasks.append("kind")
+    models = {}
+    for t in tasks:
+        steps.set_postfix_str(f"{fold}: training the {t} model on {len(train)} runs")
+        models[t] = fit_task(train, t, encoder=encoder.upper(), base=base, step=step, max_speed=max_speed)
+        steps.update(1 if t != "kind" else 0)
+    return models
 
 
 def format_online(on: dict) -> str:
@@ -562,6 +613,17 @@ def format_online(on: dict) -> str:
             f"{pct(on['kind_published_before_end'])} (first contact seen by the tracker), right at the first "
             f"publication {pct(on['kind_first_accuracy'])} (mean {sec(on['kind_first_s_mean'])} after the start); "
             f"final {pct(on['kind_final_accuracy'])}"
+        )
+    skipped = on.get("folds_without_outcome")
+    if skipped:
+        said = "any" if skipped == on["folds"] else f"{skipped}"
+        lines.append(
+            f"  no outcome model in {said} of the {on['folds']} folds (their training runs have one outcome class or "
+            + (
+                "none): no outcome figures"
+                if skipped == on["folds"]
+                else f"none): outcome figures over the other folds' {on['outcome_runs']} held-out runs"
+            )
         )
     if on["threshold"] is not None:
         leads = ", ".join(f"{k or '?'} {sec(v)}" for k, v in on["failure_lead_s_by_source"].items())

@@ -171,6 +171,10 @@ def test_the_paper_protocol_on_a_tiny_foreign_set_gives_its_table_without_librar
     assert "Warning" not in r.stderr and "Traceback" not in r.stderr, r.stderr
     rows = [ln.split() for ln in r.stdout.splitlines() if ln.startswith("behavior")]
     assert rows and all(ln[-1].endswith("%") for ln in rows)  # no paper figure beside another task's rows
+    chosen = Task.from_runs(two_phase(2, 7))  # what train chooses: the protocol encodes at it, not at 1 mm
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("encoding:"))
+    assert f"encoding: 2 runs, step 5 mm, jumps above {chosen.max_speed:g} m/s" in line and chosen.step == 0.005, line
+    assert "(step and jump speed chosen from all the recordings, as train does)" in line, line
 
 
 def test_a_base_other_than_the_models_is_refused_and_another_step_is_said(two):
