@@ -586,6 +586,20 @@ def _fold_models(train: Sequence[LabelledRun], enc: tuple, steps, fold: str) -> 
     return models
 
 
+def _no_outcome_line(on: dict) -> str:
+    """The line of ``cross_validated_online``'s folds that had no outcome model, and what the
+    outcome figures then cover."""
+    n, folds = on["folds_without_outcome"], on["folds"]
+    which, whose = ("any", "their") if n == folds else (str(n), "its" if n == 1 else "their")
+    what = (
+        "no outcome figures"
+        if n == folds
+        else f"outcome figures over the other folds' {on['outcome_runs']} held-out runs"
+    )
+    why = f"{whose} training runs have one outcome class or none"
+    return f"  no outcome model in {which} of the {folds} folds ({why}): {what}"
+
+
 def format_online(on: dict) -> str:
     """The online figures as lines of text."""
 
@@ -614,17 +628,8 @@ def format_online(on: dict) -> str:
             f"publication {pct(on['kind_first_accuracy'])} (mean {sec(on['kind_first_s_mean'])} after the start); "
             f"final {pct(on['kind_final_accuracy'])}"
         )
-    skipped = on.get("folds_without_outcome")
-    if skipped:
-        said = "any" if skipped == on["folds"] else f"{skipped}"
-        lines.append(
-            f"  no outcome model in {said} of the {on['folds']} folds (their training runs have one outcome class or "
-            + (
-                "none): no outcome figures"
-                if skipped == on["folds"]
-                else f"none): outcome figures over the other folds' {on['outcome_runs']} held-out runs"
-            )
-        )
+    if on.get("folds_without_outcome"):
+        lines.append(_no_outcome_line(on))
     if on["threshold"] is not None:
         leads = ", ".join(f"{k or '?'} {sec(v)}" for k, v in on["failure_lead_s_by_source"].items())
         lines += [
