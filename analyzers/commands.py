@@ -310,7 +310,8 @@ def train(a: argparse.Namespace) -> int:
     print(
         f"wrote {a.output}: {a.task} model on {model.n_samples} samples from {len(runs)} runs, "
         f"classes {', '.join(model.classes)}, params {meta['params'] or 'default'}; "
-        f"step {options.step_text(task.step)} ({how}), jumps above {task.max_speed:.3g} m/s"
+        f"step {options.step_text(task.step)} ({how}), jumps above {task.max_speed:.3g} m/s "
+        f"or {task.max_jump:.3g} m in one sample"
     )
     return 0
 

@@ -389,6 +389,12 @@ def load_model(path: str | os.PathLike) -> TaskModel:
             payload["tracker"].kernel_parts()
         except ModelError as e:
             raise ModelError(f"{name}: {e}") from None
+    robot_task = Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None
+    if robot_task is not None and not math.isclose(robot_task.step, meta["step_m"], rel_tol=1e-9):
+        raise ModelError(
+            f"{name}: meta.json field 'step_m' is {meta['step_m']:g}, expected the robot_task step, "
+            f"{robot_task.step:g} m (the step the model was trained with)"
+        )
     return TaskModel(
         task=meta["task"],
         encoder=meta["encoder"],
@@ -402,7 +408,7 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         scorer=payload.get("scorer"),
         n_samples=int(meta.get("n_samples", 0)),
         data_sha256=meta.get("training_data_sha256", ""),
-        robot_task=Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None,
+        robot_task=robot_task,
         kind_settings=_kind_settings(meta.get("kind_settings"), name),
         path=name,
     )

@@ -42,8 +42,11 @@ Decisions:
   ``min(max_jump, max_speed * dt * time_unit)`` metres, ``dt`` being the time between the two, is a
   change of reference, not motion. ``max_speed`` (default 2 m/s) is faster than an arm moves its end
   effector; ``time_unit`` (default 1e-9) is the seconds per unit of the times given (int ns in
-  pagstream streams; pass 1.0 for float seconds). ``max_jump`` (default 0.5 m) is a hard cap per
-  sample whatever the gap, and what bounds the output (below). A threshold per *sample* would
+  pagstream streams; pass 1.0 for float seconds). ``max_jump`` is a hard cap per sample whatever
+  the gap, and what bounds the output (below); by default it is the jump speed over
+  ``JUMP_HORIZON_S`` (a quarter second), never below 0.5 m: 0.5 m at the default 2 m/s, 17 m for a
+  10 Hz robot whose training runs chose 70 m/s (its real moves reach 0.7 m per sample, which a fixed
+  0.5 m cap bridged), so a faster robot's jump speed raises its cap with it. A threshold per *sample* would
   depend on the rate: the old 10 mm per sample is 2 m/s at HIRO's 200 Hz but 0.1 m/s at 10 Hz,
   which threw real motion away (11,442 of 12,765 samples of a 10 Hz TF bag, 304 m of path encoded
   as 6.3 m) and Baxter's 15 mm moves in 40 ms (0.375 m/s). The HIRO logger jumps ~56 mm in one
@@ -109,6 +112,8 @@ from .errors import EncodingError
 __all__ = [
     "DEFAULT_STEP",
     "DEFAULT_MAX_JUMP",
+    "JUMP_HORIZON_S",
+    "default_max_jump",
     "STEP_RANGE",
     "DEFAULT_MAX_JUMP_DISTANCE_ONLY",
     "DEFAULT_MAX_SPEED",
@@ -129,12 +134,16 @@ sample; a 1 mm step keeps quantisation angles near 1 mrad, far below the pi/8 DC
 while a 30-50 mm simulated trial still gives 30-50 symbols and a real trial 150-300."""
 
 DEFAULT_MAX_JUMP = 0.5
-"""Default hard cap on the displacement of one sample, metres, when the speed rule applies (times
-given): a sample moving further is a jump whatever the time since the last one. 0.5 m leaves a
-10 Hz robot at the 2 m/s ``DEFAULT_MAX_SPEED`` (0.2 m per sample) uncapped, while after a dropout a
-displacement of half a metre is a change of reference, not motion. It also bounds the output: one
-sample completes at most ``floor(max_jump / step) + 2`` symbols (501 for a 1 mm step, as
-0.5 / 0.001 is 499.99... in floats)."""
+"""Least default hard cap on the displacement of one sample, metres, when the speed rule applies
+(times given): a sample moving further is a jump whatever the time since the last one. The default
+cap is ``default_max_jump(max_speed)``, this at the 2 m/s ``DEFAULT_MAX_SPEED``: it leaves a 10 Hz
+robot at 2 m/s (0.2 m per sample) uncapped, while after a dropout a displacement of half a metre is
+a change of reference, not motion. The cap also bounds the output: one sample completes at most
+``floor(max_jump / step) + 2`` symbols (501 for a 1 mm step, as 0.5 / 0.001 is 499.99... in floats)."""
+
+JUMP_HORIZON_S = 0.25
+"""Seconds of motion at the jump speed that one sample may cover at most, by default (the cap after a
+dropout): ``default_max_jump``. 0.25 s keeps the 0.5 m cap at the default 2 m/s."""
 
 DEFAULT_MAX_JUMP_DISTANCE_ONLY = 1e-2
 """Default jump threshold, metres per sample, when only the distance rule applies (no times, or
@@ -161,6 +170,16 @@ under a nanometre. An encoder refuses a bound whose float spacing exceeds a hund
 STEP_RANGE = (DEFAULT_MAX_JUMP / 1e6, DEFAULT_MAX_COORDINATE)
 """Unit steps (m) the commands and model files accept: at most 10^6 steps in the default jump bound of
 one sample, and none longer than the workspace bound (100 km)."""
+
+
+def default_max_jump(max_speed: float | None) -> float:
+    """The default hard cap of one sample (m): ``max_speed`` (m/s) over ``JUMP_HORIZON_S``, never below
+    ``DEFAULT_MAX_JUMP``; ``DEFAULT_MAX_JUMP_DISTANCE_ONLY`` without the speed rule (None). A jump
+    speed chosen from a robot's data (``pagstream.task``) so sets its cap too: real moves of up to
+    2.5 s at a tenth of the jump speed are never capped, whatever the rate."""
+    if max_speed is None:
+        return DEFAULT_MAX_JUMP_DISTANCE_ONLY
+    return max(DEFAULT_MAX_JUMP, float(max_speed) * JUMP_HORIZON_S)
 
 
 class Grammar(NamedTuple):
@@ -541,9 +560,10 @@ class _Encoder:
     step : float
         Unit step, metres of arc length.
     max_jump : float or None
-        Hard cap on one sample's displacement, metres: further is a jump. ``None``: 0.5 m
-        (``DEFAULT_MAX_JUMP``) with the speed rule, 10 mm (``DEFAULT_MAX_JUMP_DISTANCE_ONLY``)
-        without it. Bounds the output: one sample completes at most ``max_jump / step + 2`` symbols.
+        Hard cap on one sample's displacement, metres: further is a jump. ``None``:
+        ``default_max_jump(max_speed)``, the jump speed over 0.25 s and at least 0.5 m with the
+        speed rule, 10 mm (``DEFAULT_MAX_JUMP_DISTANCE_ONLY``) without it. Bounds the output: one
+        sample completes at most ``max_jump / step + 2`` symbols.
     max_speed : float or None
         Jump speed, metres per second (default 2.0): a sample further than ``max_speed * dt *
         time_unit`` from the previous accepted one, ``dt`` the time between them, is a jump.
@@ -567,8 +587,10 @@ class _Encoder:
         time_unit: float = DEFAULT_TIME_UNIT,
         max_coordinate: float = DEFAULT_MAX_COORDINATE,
     ):
+        speed = _speed_per_unit(max_speed, time_unit)
+        given = max_jump is not None
         if max_jump is None:
-            max_jump = DEFAULT_MAX_JUMP if max_speed is not None else DEFAULT_MAX_JUMP_DISTANCE_ONLY
+            max_jump = default_max_jump(max_speed)
         self.base = base
         self.step = step
         self.max_jump = max_jump
@@ -576,14 +598,14 @@ class _Encoder:
         self.time_unit = time_unit
         self.max_coordinate = max_coordinate
         p = p_from_size(int(base))
-        speed = _speed_per_unit(max_speed, time_unit)
         if not (step > 0 and math.isfinite(step)):
             raise EncodingError(f"step must be a positive number of metres, not {step!r}")
         if not (max_jump > 0 and math.isfinite(max_jump)):
             raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
         if max_jump / step > 1e6:
+            why = "" if given or max_speed is None else f", {JUMP_HORIZON_S:g} s at the jump speed {max_speed:.3g} m/s"
             raise EncodingError(
-                f"a unit step of {step:.3g} m is too small: a sample may move up to {max_jump:.3g} m (max_jump), "
+                f"a unit step of {step:.3g} m is too small: a sample may move up to {max_jump:.3g} m (max_jump{why}), "
                 f"more than 10^6 steps; use a step of at least {max_jump / 1e6:.3g} m"
             )
         if not (max_coordinate > 0 and math.isfinite(max_coordinate)):
@@ -866,7 +888,8 @@ def encode(
     ``time_unit`` seconds: int ns by default, ``time_unit=1.0`` for float seconds) enables the
     duplicate/backwards-time filter, fills ``Grammar.time`` and the jump speed rule: a sample
     further than ``min(max_jump, max_speed * dt * time_unit)`` metres from the previous accepted one
-    is a jump (bridged, no path), ``max_jump`` defaulting to 0.5 m.
+    is a jump (bridged, no path), ``max_jump`` defaulting to ``default_max_jump(max_speed)`` (0.5 m
+    at the default 2 m/s).
 
     Without ``t`` times are sample indices and the rate is unknown, so the speed rule cannot apply:
     only ``max_jump`` does, a distance per sample, defaulting to 10 mm
@@ -925,7 +948,7 @@ def frenet_frames(
     uses (so these are the frames its symbols refer to). Steps before the first turn take the first
     defined binormal; a curve with no turn at all has NaN ``n`` and ``b``. Jumps and
     the times ``t`` (keyword, sample times) as in ``encode``: without ``t`` only ``max_jump``
-    applies (default 10 mm per sample), with it the speed rule too (``max_jump`` default 0.5 m).
+    applies (default 10 mm per sample), with it the speed rule too (``max_jump`` as in ``encode``).
     """
     xyz = np.asarray(xyz, dtype=float)
     if t is None:

@@ -15,11 +15,19 @@ from typing import Any
 
 import numpy as np
 
-from .encoders import DEFAULT_MAX_SPEED, STEP_RANGE
+from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_SPEED, JUMP_HORIZON_S, STEP_RANGE, default_max_jump
 from .errors import ModelError
 from .run import Run, behavior_at
 
-__all__ = ["Task", "choose_step", "choose_max_speed", "nice_step", "TARGET_SYMBOLS_PER_SEGMENT", "FIT_FACTOR"]
+__all__ = [
+    "Task",
+    "no_symbols_reason",
+    "choose_step",
+    "choose_max_speed",
+    "nice_step",
+    "TARGET_SYMBOLS_PER_SEGMENT",
+    "FIT_FACTOR",
+]
 
 FIT_FACTOR = 5.0
 """How far (a factor either way) recordings' median sample interval, and their median run path
@@ -48,14 +56,28 @@ def nice_step(x: float) -> float:
     return float(min(cands, key=lambda c: abs(math.log(c / x))))
 
 
+def _clean(run: Run) -> tuple[np.ndarray, np.ndarray]:
+    """A run's samples as the encoder would accept them (finite, within ``DEFAULT_MAX_COORDINATE``,
+    times increasing), positions through a 3-sample running median per coordinate: an isolated
+    glitch sample (a logger's x = 50 m on one pose) is gone, so it cannot make the speeds, steps
+    and paths that choose the task's scale; a smooth motion is unchanged (the median of 3 samples
+    of a monotone coordinate is the middle one). ``(t`` int ns, ``xyz`` m``)``."""
+    xyz = np.asarray(run.xyz, dtype=np.float64)
+    ok = (np.abs(xyz) <= DEFAULT_MAX_COORDINATE).all(axis=1)  # False for NaN and inf too
+    t, xyz = run.t[ok], xyz[ok]
+    keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)
+    t, xyz = t[keep], xyz[keep]
+    if t.size >= 3:
+        win = np.lib.stride_tricks.sliding_window_view(np.pad(xyz, ((1, 1), (0, 0)), mode="edge"), 3, axis=0)
+        xyz = np.median(win, axis=-1)
+    return t, xyz
+
+
 def _steps(run: Run) -> tuple[np.ndarray, np.ndarray]:
-    """Per-sample displacement (m) and time step (s) of a run's finite, time-ordered samples."""
-    ok = np.isfinite(run.xyz).all(axis=1)
-    t, xyz = run.t[ok], run.xyz[ok]
+    """Per-sample displacement (m) and time step (s) of a run's samples (``_clean``)."""
+    t, xyz = _clean(run)
     if t.size < 2:
         return np.zeros(0), np.zeros(0)
-    keep = np.concatenate([[True], np.diff(t) > 0])
-    t, xyz = t[keep], xyz[keep]
     return np.linalg.norm(np.diff(xyz, axis=0), axis=1), np.diff(t) / 1e9
 
 
@@ -90,10 +112,7 @@ def _segment_paths(runs: Sequence[Run], max_speed: float) -> list[float]:
     measured between samples ``PATH_INTERVAL_S`` apart, jumps beyond ``max_speed`` left out."""
     out = []
     for r in runs:
-        ok = np.isfinite(r.xyz).all(axis=1)
-        t, xyz = r.t[ok], r.xyz[ok]
-        keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)
-        t, xyz = t[keep], xyz[keep]
+        t, xyz = _clean(r)
         if t.size < 2:
             continue
         d, dt, first = _coarse_steps(t, xyz)
@@ -116,6 +135,63 @@ def choose_step(runs: Sequence[Run], max_speed: float | None = None) -> float:
     if not paths:
         raise ModelError("cannot choose a unit step: the runs do not move")
     return nice_step(float(np.median(paths)) / TARGET_SYMBOLS_PER_SEGMENT)
+
+
+def no_symbols_reason(runs: Sequence[Run], step: float, max_speed: float) -> str:
+    """Why ``runs`` give no symbol at a unit step of ``step`` m (jumps above ``max_speed`` m/s
+    bridged), for the error of a training that has nothing to learn from: the step, how it compares
+    with the runs' motion, and the step ``choose_step`` gives them."""
+    paths = _segment_paths(runs, max_speed)
+    if not paths:
+        return f"at the {step:g} m unit step: the runs do not move (jumps above {max_speed:.3g} m/s left out)"
+    p = float(np.median(paths))
+    fit = nice_step(p / TARGET_SYMBOLS_PER_SEGMENT)
+    seg = f"the runs' median behavior segment travels {p:.3g} m (jumps above {max_speed:.3g} m/s left out)"
+    if fit == step:
+        return f"at the {step:g} m unit step (chosen from the recordings: 30 symbols in the median segment): {seg}"
+    return f"at the {step:g} m unit step (given): {seg}; a {fit:g} m step gives it about 30 symbols"
+
+
+_MAX_STEPS_PER_SAMPLE = 1e6
+"""The encoder's bound on ``max_jump / step`` (``pagstream.encoders``)."""
+
+
+def _number(v: Any) -> bool:
+    return type(v) in (int, float) and math.isfinite(v)
+
+
+def _show(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+_FIELDS: dict[str, tuple[bool, Any, str]] = {  # robot_task field: (required, check, what it must be)
+    "behaviors": (
+        True,
+        lambda v: type(v) is list and all(type(b) is str for b in v) and len(set(v)) == len(v),
+        "a list of distinct names",
+    ),
+    "step": (
+        True,
+        lambda v: _number(v) and STEP_RANGE[0] <= v <= STEP_RANGE[1],
+        f"{STEP_RANGE[0]:g} to {STEP_RANGE[1]:g} m",
+    ),
+    "max_speed": (True, lambda v: _number(v) and v > 0, "a positive number of m/s"),
+    "sample_dt_s": (False, lambda v: _number(v) and v > 0, "a positive number of seconds"),
+    "path_m": (
+        False,
+        lambda v: type(v) is list and len(v) == 2 and all(_number(x) for x in v) and 0 <= v[0] <= v[1],
+        "[5th, 95th percentile] of the runs' path, 0 <= low <= high metres",
+    ),
+    "follows": (
+        False,
+        lambda v: (
+            type(v) is dict
+            and all(type(n) is dict and all(type(c) is int and c > 0 for c in n.values()) for n in v.values())
+        ),
+        "{behavior: {next behavior: count > 0}}",
+    ),
+}
 
 
 @dataclass
@@ -173,33 +249,38 @@ class Task:
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
+    @property
+    def max_jump(self) -> float:
+        """Hard cap of one sample's displacement (m) with this jump speed: ``default_max_jump``, the
+        encoder's default, so every command that encodes with the task's ``max_speed`` uses it."""
+        return default_max_jump(self.max_speed)
+
     @classmethod
     def from_json(cls, d: Any, where: str = "model") -> Task:
-        """From ``to_json``'s output; ModelError naming ``where`` and the field when malformed."""
+        """From ``to_json``'s output; ModelError naming ``where`` and the field when malformed or out
+        of the range the commands accept (a model file's meta.json is outside its estimators' hash)."""
         if type(d) is not dict:
             raise ModelError(f"{where}: robot_task must be an object")
-        try:
-            behaviors = d["behaviors"]
-            if type(behaviors) is not list or not all(type(b) is str for b in behaviors):
-                raise TypeError("behaviors")
-            follows = d.get("follows", {})
-            if type(follows) is not dict or not all(
-                type(v) is dict and all(type(n) is int for n in v.values()) for v in follows.values()
-            ):
-                raise TypeError("follows")
-            path = tuple(float(x) for x in d.get("path_m", (0.0, 0.0)))
-            task = cls(behaviors, float(d["step"]), float(d["max_speed"]), float(d.get("sample_dt_s", 0.0)),
-                       path, follows)  # fmt: skip
-        except (KeyError, TypeError, ValueError) as err:
-            raise ModelError(f"{where}: robot_task field {err} is missing or malformed") from None
-        if not (
-            STEP_RANGE[0] <= task.step <= STEP_RANGE[1] and 0 < task.max_speed < math.inf and len(task.path_m) == 2
-        ):
+        for name, (required, ok, what) in _FIELDS.items():
+            if name not in d:
+                if required:
+                    raise ModelError(f"{where}: robot_task has no field {name!r} ({what})")
+            elif not ok(d[name]):
+                raise ModelError(f"{where}: robot_task field {name!r} is {_show(d[name])}, expected {what}")
+        step, speed = float(d["step"]), float(d["max_speed"])
+        if default_max_jump(speed) / step > _MAX_STEPS_PER_SAMPLE:
+            most = _MAX_STEPS_PER_SAMPLE * step / JUMP_HORIZON_S
             raise ModelError(
-                f"{where}: robot_task step must be {STEP_RANGE[0]:g} to {STEP_RANGE[1]:g} m and max_speed a positive "
-                f"number, not {task.step:g} and {task.max_speed:g}"
+                f"{where}: robot_task field 'max_speed' is {speed:g}, expected at most {most:g} m/s at its "
+                f"{step:g} m step (one sample may complete at most 10^6 unit steps)"
             )
-        return task
+        names = set(d["behaviors"])
+        follows = d.get("follows", {})
+        if not all(a in names and set(v) <= names for a, v in follows.items()):
+            raise ModelError(f"{where}: robot_task field 'follows' names behaviors that are not in 'behaviors'")
+        lo, hi = d.get("path_m", (0.0, 0.0))
+        dt = float(d.get("sample_dt_s", 0.0))
+        return cls(list(d["behaviors"]), step, speed, dt, (float(lo), float(hi)), follows)
 
     def mismatches(self, runs: Sequence[Run]) -> list[str]:
         """Why these runs do not fit the task (empty when they do): behavior names never seen,

@@ -23,7 +23,7 @@ from .errors import InputError
 from .features import PhaseHistogram, pad_grammars
 from .progress import bar
 from .run import behavior_at
-from .task import Task
+from .task import Task, choose_max_speed, no_symbols_reason
 
 __all__ = [
     "TaskModel",
@@ -197,6 +197,9 @@ def fit_task(
         raise InputError(f"task must be one of {', '.join(TASKS)}, not {task!r}")
     if task == "kind":
         return fit_kind(runs, encoder=encoder, base=base, step=step, max_speed=max_speed)
+    if runs and not any(lr.grammar.symbol.size for lr in runs):
+        why = no_symbols_reason([lr.run for lr in runs], step, max_speed or choose_max_speed([lr.run for lr in runs]))
+        raise InputError(f"task {task}: no training run gives a symbol {why}")
     samples = task_samples(runs, task)
     if not samples:
         raise InputError(f"task {task}: the training runs have no {task} labels ({_needs[task]})")
@@ -251,7 +254,7 @@ def fit_kind(
     from .kind import KindClassifier, KindSettings, default_columns, kind_matrix
 
     robot_task = Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed)
-    settings = KindSettings(max_speed=robot_task.max_speed, base=base)
+    settings = KindSettings(max_speed=robot_task.max_speed, max_jump=robot_task.max_jump, base=base)
     X, y, _ = kind_matrix(runs, settings)
     if not y.size:
         raise InputError(f"task kind: the training runs have no kind labels ({_needs['kind']})")

@@ -559,5 +559,5 @@ def test_a_robot_task_with_an_absurd_step_or_speed_is_refused_naming_the_file(tm
     meta, blob = _model_parts("behavior")
     meta["robot_task"] = {**meta["robot_task"], field: value}
     path = _write_model(tmp_path / "task.pagmodel", json.dumps(meta).encode(), blob)
-    with pytest.raises(ModelError, match=rf"^{path}: meta.json: robot_task step must be 5e-07 to 100000 m"):
+    with pytest.raises(ModelError, match=rf"^{path}: meta.json: robot_task field '{field}' is "):
         load_model(path)

@@ -327,3 +327,109 @@ def test_a_step_outside_its_range_is_refused_and_one_longer_than_the_motion_is_r
     r = call("review", rec, "--step", "20", "-o", str(tmp_path / "s.rrd"))
     assert r.returncode == 0, r.stderr
     assert "1 run(s) gave no symbol (is the unit step longer than their motion?)" in r.stdout
+
+
+# -- the cap of one sample follows the jump speed (issue 13: a fast robot at 10 Hz) -----------------
+def fast_run(i: int, speed: float = 7.0, seconds: float = 20.0) -> Run:
+    """A 10 Hz robot at 7 m/s (0.7 m per sample, beyond a fixed 0.5 m cap) on a wide helix, two
+    behaviors of its own; ``i`` shifts it."""
+    t = np.arange(int(seconds * 10), dtype=np.int64) * 100 * MS + i * 10**12
+    xyz = on_helix(speed * (t - t[0]) * 1e-9, r=5.0, c=1.0) + [i, 0, 0]
+    half = int(t[t.size // 2])
+    return Run("fast", f"fast-{i}", t, xyz, transitions=[(int(t[0]), "sweep"), (half, "return")])
+
+
+def test_a_fast_robot_at_10_hz_keeps_its_real_motion_and_a_logger_jump_is_still_bridged():
+    from pagstream.task import Task
+
+    task = Task.from_runs([fast_run(i) for i in range(3)])
+    assert task.max_speed == pytest.approx(70.0, rel=1e-3)  # ten times its 7 m/s
+    assert task.max_jump >= 10 * 0.7  # well above its largest real move (the old cap: 0.5 m)
+    held = fast_run(3)
+    k = 120  # from sample k on the logger's frame is 30 m away (300 m/s)
+    held.xyz[k:] += [30.0, 0.0, 0.0]
+    moves = np.linalg.norm(np.diff(held.xyz, axis=0), axis=1)
+    real = float(moves.sum() - moves[k - 1])
+    pipe = RobotPipeline("aff", 19, task.step, max_speed=task.max_speed)  # as analyze and evaluate build it
+    res = analyze_run(held, pipe)
+    assert pipe.jumps == 1
+    assert abs(res.grammar.symbol.size - symbols_for(real, task.step)) <= 2  # all ~139 m of real motion
+    stats: dict[str, int] = {}
+    g = held.encode("aff", 19, task.step, max_speed=task.max_speed, stats=stats)  # what training encodes
+    assert stats["jumps"] == 1 and np.array_equal(g.symbol, res.grammar.symbol)
+    # a fixed 0.5 m cap (the rule before) bridged every real sample: no motion left
+    old = held.encode("aff", 19, task.step, max_jump=DEFAULT_MAX_JUMP, max_speed=task.max_speed, stats=stats)
+    assert old.symbol.size == 0 and stats["jumps"] == len(moves)
+
+
+def test_the_cap_follows_the_jump_speed_and_still_bounds_the_output():
+    from pagstream.encoders import JUMP_HORIZON_S, default_max_jump
+
+    assert make_encoder().max_jump == default_max_jump(DEFAULT_MAX_SPEED) == DEFAULT_MAX_JUMP == 0.5  # unchanged
+    assert make_encoder(max_speed=None).max_jump == DEFAULT_MAX_JUMP_DISTANCE_ONLY
+    assert make_encoder(max_speed=0.1).max_jump == DEFAULT_MAX_JUMP  # never below 0.5 m
+    step, speed = 0.01, 70.0
+    cap = speed * JUMP_HORIZON_S  # 17.5 m
+    assert make_encoder("ff", 19, step, max_speed=speed).max_jump == cap
+    t = np.array([0, 100 * MS, 10_100 * MS, 10_200 * MS], np.int64)  # a 10 s dropout
+    for move, jumps in ((17.0, 0), (18.0, 1)):
+        xyz = np.array([[0, 0, 0], [0.5, 0, 0], [0.5 + move, 0, 0], [1.0 + move, 0, 0]])
+        enc = make_encoder("ff", 19, step, max_speed=speed)
+        singles = [enc.push(t[i : i + 1], xyz[i : i + 1]) for i in range(4)]
+        assert enc.stats["jumps"] == jumps
+        assert max(g.symbol.size for g in singles) <= int(cap // step) + 2  # the output bound holds
+    with pytest.raises(EncodingError, match=r"a sample may move up to 17.5 m \(max_jump, 0.25 s at the jump speed 70"):
+        make_encoder("ff", 19, 1e-6, max_speed=speed)
+
+
+def glitchy(runs: list[Run], value: float, every: int) -> list[Run]:
+    """Copies of ``runs`` with x = ``value`` on one pose in ``every`` (a logger's isolated glitches)."""
+    import dataclasses
+
+    out = []
+    for r in runs:
+        xyz = r.xyz.copy()
+        xyz[20::every, 0] = value
+        out.append(dataclasses.replace(r, xyz=xyz))
+    return out
+
+
+@pytest.mark.parametrize("value, every", [(50.0, 40), (50.0, 500), (1e300, 40), (-1e300, 500)])
+def test_isolated_glitch_samples_do_not_choose_the_step_or_the_jump_speed(value, every):
+    """Every glitch is two 50 m moves in 4 ms (12,500 m/s): without the running median they set the
+    jump speed (1.24e5 m/s), and their path the step (5 m); 1e300 overflowed in a RuntimeWarning."""
+    import warnings
+
+    from pagstream.task import Task
+
+    def run(i: int) -> Run:  # 250 Hz, 0.1-0.25 m/s, two behaviors
+        t = np.arange(2500, dtype=np.int64) * 4 * MS
+        s = 0.1 * t * 1e-9 + 0.015 * np.sin(t * 1e-9 * (1 + 0.1 * i))
+        return Run("arm", f"arm-{i}", t, on_helix(s), transitions=[(0, "reach"), (int(t[1200]), "wipe")])
+
+    clean = [run(i) for i in range(4)]
+    want = Task.from_runs(clean)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning leaks
+        got = Task.from_runs(glitchy(clean, value, every))
+        assert got.mismatches(glitchy(clean, value, every)) == []
+    assert got.step == want.step == 0.02  # a 0.5 m segment: ~30 steps
+    assert got.max_speed == pytest.approx(want.max_speed, rel=0.05)
+    assert got.path_m == pytest.approx(want.path_m, rel=0.05)
+    assert got.sample_dt_s == want.sample_dt_s
+
+
+def test_a_training_without_symbols_says_the_step_and_why():
+    from pagstream.analyzers.evaluate import label_runs
+    from pagstream.errors import InputError
+    from pagstream.training import fit_task
+
+    raw = [fast_run(i) for i in range(2)]
+    runs = label_runs(raw, "aff", 19, 1000.0, 70.0)
+    for task in ("behavior", "outcome"):
+        with pytest.raises(
+            InputError,
+            match=r"no training run gives a symbol at the 1000 m unit step \(given\): the runs' median behavior "
+            r"segment travels 69.[0-9] m \(jumps above 70 m/s left out\); a 2 m step gives it about 30 symbols",
+        ):
+            fit_task(runs, task, encoder="AFF", base=19, step=1000.0, max_speed=70.0)
