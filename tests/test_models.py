@@ -181,3 +181,47 @@ def test_bundled_default_models_exist_and_agree():
     assert len({(m.encoder, m.base, m.step) for m in models.values()}) == 1
     assert models["behavior"].tracker is not None and models["outcome"].scorer is not None
     assert np.isfinite(models["outcome"].scorer.threshold)
+
+
+def _task_edit(field, value):
+    def change(meta):
+        if field == "step_m":
+            meta["step_m"] = value
+        else:
+            meta["robot_task"][field] = value
+
+    return change
+
+
+@pytest.mark.parametrize(
+    "field, value, says",
+    [
+        ("step_m", 0.05, "meta.json field 'step_m' is 0.05, expected the robot_task step, 0.001 m"),
+        ("step", 0.05, "meta.json field 'step_m' is 0.001, expected the robot_task step, 0.05 m"),
+        ("path_m", [float("nan"), 1e400], "robot_task field 'path_m' is [nan, inf]"),
+        ("path_m", [0.2, 0.1], "robot_task field 'path_m' is [0.2, 0.1]"),
+        ("sample_dt_s", 0, "robot_task field 'sample_dt_s' is 0, expected a positive number of seconds"),
+        ("sample_dt_s", -5, "robot_task field 'sample_dt_s' is -5"),
+        ("max_speed", 1e308, "robot_task field 'max_speed' is 1e+308, expected at most 4000 m/s at its 0.001 m step"),
+        ("max_speed", True, "robot_task field 'max_speed' is True"),
+        ("follows", {"approach": {"rotation": -5}}, "robot_task field 'follows'"),
+        ("follows", {"approach": {"nowhere": 1}}, "robot_task field 'follows' names behaviors that are not in"),
+        ("behaviors", ["approach", "approach"], "robot_task field 'behaviors'"),
+    ],
+)
+def test_a_tampered_robot_task_is_refused_naming_the_file_and_the_field(tmp_path, field, value, says):
+    """meta.json is outside the estimators' hash: every robot_task field is checked when the model is
+    loaded, not trusted (a 0.05 m step_m over a 0.001 m task step encoded 50 times fewer symbols)."""
+    path = _rewrite(DEFAULT_MODELS / "behavior.pagmodel", tmp_path / "t.pagmodel", meta_change=_task_edit(field, value))
+    with pytest.raises(ModelError) as err:
+        load_model(path)
+    assert str(err.value).startswith(f"{path}: meta.json") and says in str(err.value), str(err.value)
+
+
+def test_a_tampered_robot_task_in_the_cli_is_one_line_exit_2(tmp_path, capsys, bundled):
+    path = _rewrite(
+        DEFAULT_MODELS / "behavior.pagmodel", tmp_path / "t.pagmodel", meta_change=_task_edit("step_m", 0.05)
+    )
+    assert main(["evaluate", str(bundled[0]), "--model", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and "'step_m'" in err[0], err
