@@ -115,6 +115,7 @@ __all__ = [
     "JUMP_HORIZON_S",
     "default_max_jump",
     "STEP_RANGE",
+    "SPEED_RANGE",
     "DEFAULT_MAX_JUMP_DISTANCE_ONLY",
     "DEFAULT_MAX_SPEED",
     "DEFAULT_TIME_UNIT",
@@ -171,15 +172,21 @@ STEP_RANGE = (DEFAULT_MAX_JUMP / 1e6, DEFAULT_MAX_COORDINATE)
 """Unit steps (m) the commands and model files accept: at most 10^6 steps in the default jump bound of
 one sample, and none longer than the workspace bound (100 km)."""
 
+SPEED_RANGE = (1e-6, 1e4)
+"""Jump speeds (m/s) the commands and model files accept: from a micrometre a second to 10 km/s,
+faster than anything a robot's end effector does (the fastest task here chose 70 m/s)."""
 
-def default_max_jump(max_speed: float | None) -> float:
-    """The default hard cap of one sample (m): ``max_speed`` (m/s) over ``JUMP_HORIZON_S``, never below
+
+def default_max_jump(max_speed: float | None, step: float | None = None) -> float:
+    """The default hard cap of one sample (m): ``max_speed`` (m/s) over ``JUMP_HORIZON_S``, at most
+    10^6 unit steps of ``step`` m (the output bound an encoder accepts) and never below
     ``DEFAULT_MAX_JUMP``; ``DEFAULT_MAX_JUMP_DISTANCE_ONLY`` without the speed rule (None). A jump
-    speed chosen from a robot's data (``pagstream.task``) so sets its cap too: real moves of up to
-    2.5 s at a tenth of the jump speed are never capped, whatever the rate."""
+    speed chosen from a robot's data (``pagstream.task``: ten times its fastest motion) so sets its
+    cap too: real moves of up to 2.5 s at that fastest motion are never capped, whatever the rate."""
     if max_speed is None:
         return DEFAULT_MAX_JUMP_DISTANCE_ONLY
-    return max(DEFAULT_MAX_JUMP, float(max_speed) * JUMP_HORIZON_S)
+    most = math.inf if step is None else 1e6 * float(step)
+    return max(DEFAULT_MAX_JUMP, min(float(max_speed) * JUMP_HORIZON_S, most))
 
 
 class Grammar(NamedTuple):
@@ -561,7 +568,7 @@ class _Encoder:
         Unit step, metres of arc length.
     max_jump : float or None
         Hard cap on one sample's displacement, metres: further is a jump. ``None``:
-        ``default_max_jump(max_speed)``, the jump speed over 0.25 s and at least 0.5 m with the
+        ``default_max_jump(max_speed, step)``, the jump speed over 0.25 s and at least 0.5 m with the
         speed rule, 10 mm (``DEFAULT_MAX_JUMP_DISTANCE_ONLY``) without it. Bounds the output: one
         sample completes at most ``max_jump / step + 2`` symbols.
     max_speed : float or None
@@ -588,9 +595,8 @@ class _Encoder:
         max_coordinate: float = DEFAULT_MAX_COORDINATE,
     ):
         speed = _speed_per_unit(max_speed, time_unit)
-        given = max_jump is not None
         if max_jump is None:
-            max_jump = default_max_jump(max_speed)
+            max_jump = default_max_jump(max_speed, step)
         self.base = base
         self.step = step
         self.max_jump = max_jump
@@ -603,9 +609,8 @@ class _Encoder:
         if not (max_jump > 0 and math.isfinite(max_jump)):
             raise EncodingError(f"max_jump must be a positive number of metres per sample, not {max_jump!r}")
         if max_jump / step > 1e6:
-            why = "" if given or max_speed is None else f", {JUMP_HORIZON_S:g} s at the jump speed {max_speed:.3g} m/s"
             raise EncodingError(
-                f"a unit step of {step:.3g} m is too small: a sample may move up to {max_jump:.3g} m (max_jump{why}), "
+                f"a unit step of {step:.3g} m is too small: a sample may move up to {max_jump:.3g} m (max_jump), "
                 f"more than 10^6 steps; use a step of at least {max_jump / 1e6:.3g} m"
             )
         if not (max_coordinate > 0 and math.isfinite(max_coordinate)):

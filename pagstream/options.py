@@ -9,7 +9,7 @@ import math
 import sys
 from typing import NamedTuple
 
-from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, STEP_RANGE
+from .encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP, JUMP_HORIZON_S, SPEED_RANGE, STEP_RANGE
 from .errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -78,6 +78,14 @@ def _step(text: str) -> float:
     return v
 
 
+def _speed(text: str) -> float:
+    v = _positive(text)
+    lo, hi = SPEED_RANGE
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"expected a jump speed of {lo:g} to {hi:g} m/s, not {text!r}")
+    return v
+
+
 def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool = False) -> None:
     """``--encoder``, ``--base``, ``--step``, ``--max-speed``: the encoding. A model's own step and
     jump threshold are used unless ``--step``/``--max-speed`` are given; training chooses them
@@ -94,9 +102,10 @@ def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool =
     where = "chosen from the recordings" if training else f"the model's, else {DEFAULT_MAX_SPEED:g} m/s"
     p.add_argument(
         "--max-speed",
-        type=_positive,
+        type=_speed,
         metavar="M/S",
-        help=f"a sample moving faster than this from the one before is a jump, bridged (default: {where})",
+        help=f"a sample moving faster than this from the one before is a jump, bridged, and so is one moving "
+        f"further than this speed covers in {JUMP_HORIZON_S:g} s (at least 0.5 m) (default: {where})",
     )
 
 

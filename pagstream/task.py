@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_SPEED, JUMP_HORIZON_S, STEP_RANGE, default_max_jump
+from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_SPEED, SPEED_RANGE, STEP_RANGE, default_max_jump
 from .errors import ModelError
 from .run import Run, behavior_at
 
@@ -152,10 +152,6 @@ def no_symbols_reason(runs: Sequence[Run], step: float, max_speed: float) -> str
     return f"at the {step:g} m unit step (given): {seg}; a {fit:g} m step gives it about 30 symbols"
 
 
-_MAX_STEPS_PER_SAMPLE = 1e6
-"""The encoder's bound on ``max_jump / step`` (``pagstream.encoders``)."""
-
-
 def _number(v: Any) -> bool:
     return type(v) in (int, float) and math.isfinite(v)
 
@@ -176,7 +172,11 @@ _FIELDS: dict[str, tuple[bool, Any, str]] = {  # robot_task field: (required, ch
         lambda v: _number(v) and STEP_RANGE[0] <= v <= STEP_RANGE[1],
         f"{STEP_RANGE[0]:g} to {STEP_RANGE[1]:g} m",
     ),
-    "max_speed": (True, lambda v: _number(v) and v > 0, "a positive number of m/s"),
+    "max_speed": (
+        True,
+        lambda v: _number(v) and SPEED_RANGE[0] <= v <= SPEED_RANGE[1],
+        f"{SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g} m/s",
+    ),
     "sample_dt_s": (False, lambda v: _number(v) and v > 0, "a positive number of seconds"),
     "path_m": (
         False,
@@ -253,7 +253,7 @@ class Task:
     def max_jump(self) -> float:
         """Hard cap of one sample's displacement (m) with this jump speed: ``default_max_jump``, the
         encoder's default, so every command that encodes with the task's ``max_speed`` uses it."""
-        return default_max_jump(self.max_speed)
+        return default_max_jump(self.max_speed, self.step)
 
     @classmethod
     def from_json(cls, d: Any, where: str = "model") -> Task:
@@ -268,12 +268,6 @@ class Task:
             elif not ok(d[name]):
                 raise ModelError(f"{where}: robot_task field {name!r} is {_show(d[name])}, expected {what}")
         step, speed = float(d["step"]), float(d["max_speed"])
-        if default_max_jump(speed) / step > _MAX_STEPS_PER_SAMPLE:
-            most = _MAX_STEPS_PER_SAMPLE * step / JUMP_HORIZON_S
-            raise ModelError(
-                f"{where}: robot_task field 'max_speed' is {speed:g}, expected at most {most:g} m/s at its "
-                f"{step:g} m step (one sample may complete at most 10^6 unit steps)"
-            )
         names = set(d["behaviors"])
         follows = d.get("follows", {})
         if not all(a in names and set(v) <= names for a, v in follows.items()):

@@ -121,17 +121,17 @@ def test_extremes_are_bounded_counted_and_stream_like_batch(encoder, data, base,
     t, xyz, bounds = data
     kw = {"max_speed": speed, "time_unit": unit}
     whole = encode(xyz, encoder, base, step, t=t, **kw)
-    assert per_sample_max(whole) <= room(step, make_encoder(encoder, base, step, **kw).max_jump)
-    # chunked streaming equals batch, and so does one sample at a time
     enc = make_encoder(encoder, base, step, **kw)
+    assert per_sample_max(whole) <= room(step, enc.max_jump)  # its cap follows the jump speed
+    # chunked streaming equals batch, and so does one sample at a time
     parts = [enc.push(t[lo:hi], xyz[lo:hi]) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
     for p in parts:
-        assert per_sample_max(p) <= room(step)
+        assert per_sample_max(p) <= room(step, enc.max_jump)
     stats = enc.stats
     assert_same(Grammar.concat(parts + [enc.flush()]), whole)
     one = make_encoder(encoder, base, step, **kw)
     singles = [one.push(t[i], xyz[i]) for i in range(len(t))]
-    assert max(p.symbol.size for p in singles) <= room(step)
+    assert max(p.symbol.size for p in singles) <= room(step, enc.max_jump)
     assert one.stats == stats
     assert_same(Grammar.concat(singles + [one.flush()]), whole)
     # rejected samples are counted, and act exactly as if they were not there

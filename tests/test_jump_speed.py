@@ -378,8 +378,7 @@ def test_the_cap_follows_the_jump_speed_and_still_bounds_the_output():
         singles = [enc.push(t[i : i + 1], xyz[i : i + 1]) for i in range(4)]
         assert enc.stats["jumps"] == jumps
         assert max(g.symbol.size for g in singles) <= int(cap // step) + 2  # the output bound holds
-    with pytest.raises(EncodingError, match=r"a sample may move up to 17.5 m \(max_jump, 0.25 s at the jump speed 70"):
-        make_encoder("ff", 19, 1e-6, max_speed=speed)
+    assert make_encoder("ff", 19, 1e-6, max_speed=speed).max_jump == 1.0  # at most 10^6 steps a sample
 
 
 def glitchy(runs: list[Run], value: float, every: int) -> list[Run]:

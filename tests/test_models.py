@@ -202,7 +202,7 @@ def _task_edit(field, value):
         ("path_m", [0.2, 0.1], "robot_task field 'path_m' is [0.2, 0.1]"),
         ("sample_dt_s", 0, "robot_task field 'sample_dt_s' is 0, expected a positive number of seconds"),
         ("sample_dt_s", -5, "robot_task field 'sample_dt_s' is -5"),
-        ("max_speed", 1e308, "robot_task field 'max_speed' is 1e+308, expected at most 4000 m/s at its 0.001 m step"),
+        ("max_speed", 1e308, "robot_task field 'max_speed' is 1e+308, expected 1e-06 to 10000 m/s"),
         ("max_speed", True, "robot_task field 'max_speed' is True"),
         ("follows", {"approach": {"rotation": -5}}, "robot_task field 'follows'"),
         ("follows", {"approach": {"nowhere": 1}}, "robot_task field 'follows' names behaviors that are not in"),
