@@ -223,7 +223,9 @@ class Task:
 
     @classmethod
     def from_runs(cls, runs: Sequence[Run], *, step: float | None = None, max_speed: float | None = None) -> Task:
-        """The task of these runs; ``step`` and ``max_speed`` are chosen from them unless given."""
+        """The task of these runs; ``step`` and ``max_speed`` are chosen from them unless given.
+        ModelError when what they give is outside what a model file may hold (``from_json``), so
+        training never writes a model that cannot be loaded."""
         max_speed = max_speed or choose_max_speed(runs)
         step = step or choose_step(runs, max_speed)
         names: list[str] = []
@@ -237,7 +239,7 @@ class Task:
                 follows.setdefault(a, {})[b] = follows.setdefault(a, {}).get(b, 0) + 1
         dts = [dt for r in runs for _, dt in [_steps(r)] if dt.size]
         paths = [float(np.where(d > max_speed * dt, 0, d).sum()) for r in runs for d, dt in [_steps(r)]]
-        return cls(
+        task = cls(
             behaviors=names,
             step=float(step),
             max_speed=float(max_speed),
@@ -245,9 +247,15 @@ class Task:
             path_m=(float(np.quantile(paths, 0.05)), float(np.quantile(paths, 0.95))) if paths else (0.0, 0.0),
             follows=follows,
         )
+        return cls.from_json(task.to_json(), "the task of the training runs")
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields as JSON values; no ``sample_dt_s`` when it is unknown (0: no run had two samples)."""
+        d = asdict(self)
+        d["path_m"] = list(self.path_m)
+        if not self.sample_dt_s > 0:
+            del d["sample_dt_s"]
+        return d
 
     @property
     def max_jump(self) -> float:

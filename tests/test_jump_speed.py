@@ -432,3 +432,16 @@ def test_a_training_without_symbols_says_the_step_and_why():
             r"segment travels 69.[0-9] m \(jumps above 70 m/s left out\); a 2 m step gives it about 30 symbols",
         ):
             fit_task(runs, task, encoder="AFF", base=19, step=1000.0, max_speed=70.0)
+
+
+def test_a_task_a_model_file_could_not_hold_is_refused_at_training():
+    """Samples alternating 4 km apart every 4 ms (no isolated glitch: the median keeps them) would
+    choose a 10^7 m/s jump speed, which no model file may hold: refused before any training."""
+    from pagstream.errors import ModelError
+    from pagstream.task import Task
+
+    t = np.arange(1000, dtype=np.int64) * 4 * MS
+    xyz = on_helix(0.1 * t * 1e-9)
+    xyz[::2, 0] += 4000.0
+    with pytest.raises(ModelError, match=r"^the task of the training runs: robot_task field 'max_speed' is 99999"):
+        Task.from_runs([Run("arm", "bad", t, xyz)])
