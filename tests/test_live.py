@@ -302,7 +302,7 @@ def test_wrenches_nothing_reads_are_counted_and_refused_as_parsed_ones():
     good = rec.dumps(rec.Wrench(5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3)).to_json())
     payloads = [
         good,
-        good.replace(b'"x":1.0', b'"x":NaN', 1),  # not JSON, but accepted (a non-finite force)
+        good.replace(b'"x":1.0', b'"x":NaN', 1),  # a non-finite force: refused (records.WRENCH_LIMIT)
         good.replace(b'"x":1.0', b'"x":1', 1),  # an int for a float
         good.replace(b'"sec":0', b'"sec":10000000000', 1),  # beyond int64 ns: refused
         b'{"force":1}',
@@ -316,7 +316,7 @@ def test_wrenches_nothing_reads_are_counted_and_refused_as_parsed_ones():
         return an.totals()
 
     checked, parsed = counters(), counters(record=lambda k, d, t: None)
-    assert checked["faults"] == {"bad fields": 2, "garbage": 1}, checked["faults"]
+    assert checked["faults"] == {"bad fields": 3, "garbage": 1}, checked["faults"]
     assert checked["received"] == len(payloads) and checked == parsed
 
 
