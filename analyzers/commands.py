@@ -424,7 +424,9 @@ def _kind_report(a: argparse.Namespace, paths: list[Path]) -> dict:
     task = Task.from_runs(raw, step=a.step, max_speed=a.max_speed)
     runs = ev.label_runs(raw, a.encoders.split(",")[-1], a.base, task.step, task.max_speed)
     _has_labels(runs, "kind", a.recordings)
-    rep = ev.kind_report(runs, base=a.base, max_speed=task.max_speed, repeats=a.kind_repeats, n_jobs=a.jobs)
+    rep = ev.kind_report(
+        runs, base=a.base, max_speed=task.max_speed, max_jump=task.max_jump, repeats=a.kind_repeats, n_jobs=a.jobs
+    )
     if not a.json:
         print(ev.format_kind_report(rep))
     return rep

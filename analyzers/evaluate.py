@@ -780,16 +780,19 @@ def kind_cut_times(runs: Sequence[LabelledRun]) -> tuple[list[str], list[list[in
 
 
 def kind_report(
-    runs: Sequence[LabelledRun], *, base: int, max_speed: float, repeats: int = 5, n_jobs: int = 1,
-    holdout: float = 0.3, estimator=None,
+    runs: Sequence[LabelledRun], *, base: int, max_speed: float, max_jump: float | None = None, repeats: int = 5,
+    n_jobs: int = 1, holdout: float = 0.3, estimator=None,
 ) -> dict[str, Any]:  # fmt: skip
     """The failure-kind figures on dev runs: CV of the model beside the majority and duration-only
     baselines and the ablations (no timing, with the wrench, no grammar, training kinds only),
     "how early", and a held-out split (train on ``1 - holdout`` of the runs, test on the rest).
-    ``estimator``: the per-axis classifier (default: the model's random forest)."""
+    ``estimator``: the per-axis classifier (default: the model's random forest). ``max_jump``: the
+    jump cap of one sample (m; default: ``max_speed``'s, as the model's task has it)."""
+    from pagstream.encoders import default_max_jump
     from pagstream.kind import KindClassifier, KindSettings, default_columns, feature_names, kind_matrix
 
-    settings = KindSettings(max_speed=max_speed, base=base)
+    jump = default_max_jump(max_speed) if max_jump is None else max_jump
+    settings = KindSettings(max_speed=max_speed, max_jump=jump, base=base)
     X, y, groups = kind_matrix(runs, settings)
     if len(set(y.tolist())) < 2:
         raise InputError(f"the kind report needs failed runs of two kinds or more; these have {len(set(y.tolist()))}")
