@@ -118,6 +118,15 @@ def dumps(payload: dict[str, Any]) -> bytes:
     return out
 
 
+def _parse_int(text: str) -> int:
+    """A JSON integer, refused past float range (|v| >= 2**1024), where every field that takes a
+    number would overflow converting it (an ``OverflowError``, not a DecodeError, before)."""
+    v = int(text)
+    if abs(v) >= 1 << 1024:
+        raise DecodeError(f"a number of {len(text.lstrip('-'))} digits is beyond float range")
+    return v
+
+
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
     """A JSON object from bytes; DecodeError for anything else.
 
@@ -127,7 +136,9 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
         obj = orjson.loads(data)
     except orjson.JSONDecodeError:
         try:
-            obj = json.loads(bytes(data) if not isinstance(data, str) else data)
+            obj = json.loads(bytes(data) if not isinstance(data, str) else data, parse_int=_parse_int)
+        except DecodeError:
+            raise
         except (ValueError, UnicodeDecodeError, RecursionError) as err:
             raise DecodeError(f"not JSON: {textwrap.shorten(str(err), 100, placeholder=' ...')}") from None
     if type(obj) is not dict:

@@ -365,7 +365,15 @@ def _sec_2_62(data: bytes) -> bytes:
     return json.dumps(d).encode()
 
 
-@pytest.mark.parametrize("payload", [_deep, _sec_2_62], ids=["100k-nested-arrays", "sec-2-62"])
+def _x_400_digits(data: bytes) -> bytes:
+    d = json.loads(data)
+    d["pose"]["position"]["x"] = 10**400  # beyond float range: it overflowed converting (a traceback)
+    return json.dumps(d).encode()
+
+
+@pytest.mark.parametrize(
+    "payload", [_deep, _sec_2_62, _x_400_digits], ids=["100k-nested-arrays", "sec-2-62", "x-400-digits"]
+)
 @pytest.mark.parametrize("command", [["encode"], ["encode", "-o", "{tmp}/o.mcap"], ["review", "-o", "{tmp}/o.rrd"]])
 def test_hostile_messages_are_one_line_naming_file_topic_and_message(tmp_path, payload, command):
     bad = tmp_path / "bad.mcap"
