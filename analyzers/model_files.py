@@ -41,7 +41,7 @@ from pagstream.encoders import STEP_RANGE
 from pagstream.errors import ModelError
 from pagstream.recorders.outputs import replacing
 from pagstream.recordings import MODELS
-from pagstream.task import Task
+from pagstream.task import Task, check_fields
 from pagstream.training import TaskModel
 
 __all__ = ["FORMAT", "TRUSTED", "save_model", "load_model", "load_models", "check_fit", "DEFAULT_MODELS"]
@@ -308,12 +308,7 @@ def _check_meta(meta: Any, name: str) -> dict[str, Any]:
     versions = meta.get("versions")
     if not isinstance(versions, dict) or not isinstance(versions.get("scikit-learn"), str):
         raise ModelError(f"{name}: meta.json field 'versions' must be an object with a 'scikit-learn' version string")
-    for field, (required, ok, what) in _META_FIELDS.items():
-        if field not in meta:
-            if required:
-                raise ModelError(f"{name}: meta.json has no field {field!r} ({what})")
-        elif not ok(meta[field]):
-            raise ModelError(f"{name}: meta.json field {field!r} is {_show(meta[field])}, expected {what}")
+    check_fields(meta, _META_FIELDS, f"{name}: meta.json", show=_show)
     return meta
 
 

@@ -376,10 +376,10 @@ class RerunSink:
             buf = self._rows[path] = _RowBuffer(kind)
             self._robot_paths.setdefault(path.split("/", 2)[1], []).append(path)
         now = time.monotonic()
-        robot = path.split("/", 2)[1]
-        if robot not in self._live_start:
-            self._live_start[robot] = int(t_ns)
-        if not buf.sample:
+        if not buf.sample:  # a run's first row lands here (its buffers are dropped at its end)
+            robot = path.split("/", 2)[1]
+            if robot not in self._live_start:
+                self._live_start[robot] = int(t_ns)
             if robot not in self._pending:
                 self._pending[robot] = now
                 self._next_due = min(self._next_due, now + self.max_delay)

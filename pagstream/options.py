@@ -70,20 +70,21 @@ def step_text(metres: float) -> str:
     return f"{metres:g} m"  # NaN
 
 
-def _step(text: str) -> float:
+def _within(text: str, bounds: tuple[float, float], what: str, unit: str) -> float:
+    """``text`` as a positive number within ``bounds`` (in ``unit``); ``what`` names it in the error."""
     v = _positive(text)
-    lo, hi = STEP_RANGE
+    lo, hi = bounds
     if not lo <= v <= hi:
-        raise argparse.ArgumentTypeError(f"expected a unit step of {lo:g} to {hi:g} m, not {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {what} of {lo:g} to {hi:g} {unit}, not {text!r}")
     return v
+
+
+def _step(text: str) -> float:
+    return _within(text, STEP_RANGE, "a unit step", "m")
 
 
 def _speed(text: str) -> float:
-    v = _positive(text)
-    lo, hi = SPEED_RANGE
-    if not lo <= v <= hi:
-        raise argparse.ArgumentTypeError(f"expected a jump speed of {lo:g} to {hi:g} m/s, not {text!r}")
-    return v
+    return _within(text, SPEED_RANGE, "a jump speed", "m/s")
 
 
 def encoder(p: argparse.ArgumentParser, *, policy: bool = True, training: bool = False) -> None:

@@ -111,13 +111,19 @@ def segment_grammar(grammar: Grammar, transitions: list[tuple[int, str]]) -> lis
     return out
 
 
+def _finite_rows(run: Run) -> tuple[np.ndarray, np.ndarray | None]:
+    """Which poses (position and orientation) and which wrench samples hold only finite values."""
+    poses = np.isfinite(run.xyz).all(1)
+    if run.quat is not None:
+        poses &= np.isfinite(run.quat).all(1)
+    return poses, None if run.wrench is None else np.isfinite(run.wrench).all(1)
+
+
 def nonfinite_samples(run: Run) -> tuple[int, int]:
     """``(poses, wrench samples)`` of a run with a value that is not finite (a NaN from a sensor or a
     bag): ``run_records`` leaves them out, since JSON has no NaN (the encoder refuses such poses too)."""
-    quat = run.quat if run.quat is not None else np.zeros((run.t.size, 4))
-    poses = int(run.t.size - np.count_nonzero(np.isfinite(run.xyz).all(1) & np.isfinite(quat).all(1)))
-    wrench = 0 if run.wrench is None else int(len(run.wrench) - np.count_nonzero(np.isfinite(run.wrench).all(1)))
-    return poses, wrench
+    poses, wrench = _finite_rows(run)
+    return int(np.count_nonzero(~poses)), 0 if wrench is None else int(np.count_nonzero(~wrench))
 
 
 def run_records(run: Run) -> list[tuple[int, int, Any]]:
@@ -126,13 +132,12 @@ def run_records(run: Run) -> list[tuple[int, int, Any]]:
     that is not finite are left out (``nonfinite_samples``)."""
     items: list[tuple[int, int, Any]] = [(t0, 0, Transition(t0, b)) for t0, b in run.transitions]
     quat = run.quat if run.quat is not None else np.tile([0.0, 0.0, 0.0, 1.0], (run.t.size, 1))
-    ok = (np.isfinite(run.xyz).all(1) & np.isfinite(quat).all(1)).tolist()
-    for t, p, q, good in zip(run.t.tolist(), run.xyz.tolist(), quat.tolist(), ok, strict=True):
+    ok, ok_w = _finite_rows(run)
+    for t, p, q, good in zip(run.t.tolist(), run.xyz.tolist(), quat.tolist(), ok.tolist(), strict=True):
         if good:
             items.append((t, 1, Pose(t, tuple(p), tuple(q), run.frame_id)))
     if run.wrench is not None and run.wrench_t is not None:
-        good_w = np.isfinite(run.wrench).all(1).tolist()
-        for t, w, good in zip(run.wrench_t.tolist(), run.wrench.tolist(), good_w, strict=True):
+        for t, w, good in zip(run.wrench_t.tolist(), run.wrench.tolist(), ok_w.tolist(), strict=True):
             if good:
                 items.append((t, 2, Wrench(t, tuple(w[:3]), tuple(w[3:]))))
     if run.outcome:

@@ -21,6 +21,7 @@ from .run import Run, behavior_at
 
 __all__ = [
     "Task",
+    "check_fields",
     "no_symbols_reason",
     "choose_step",
     "choose_max_speed",
@@ -161,6 +162,17 @@ def _show(v: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def check_fields(d: dict, fields: dict[str, tuple[bool, Any, str]], where: str, show=_show) -> None:
+    """ModelError (``where`` and the field) unless every one of ``fields`` (name: (required, check,
+    what it must be)) that ``d`` must have is there and passes its check; ``show`` quotes a value."""
+    for name, (required, ok, what) in fields.items():
+        if name not in d:
+            if required:
+                raise ModelError(f"{where} has no field {name!r} ({what})")
+        elif not ok(d[name]):
+            raise ModelError(f"{where} field {name!r} is {show(d[name])}, expected {what}")
+
+
 _FIELDS: dict[str, tuple[bool, Any, str]] = {  # robot_task field: (required, check, what it must be)
     "behaviors": (
         True,
@@ -269,12 +281,7 @@ class Task:
         of the range the commands accept (a model file's meta.json is outside its estimators' hash)."""
         if type(d) is not dict:
             raise ModelError(f"{where}: robot_task must be an object")
-        for name, (required, ok, what) in _FIELDS.items():
-            if name not in d:
-                if required:
-                    raise ModelError(f"{where}: robot_task has no field {name!r} ({what})")
-            elif not ok(d[name]):
-                raise ModelError(f"{where}: robot_task field {name!r} is {_show(d[name])}, expected {what}")
+        check_fields(d, _FIELDS, f"{where}: robot_task")
         step, speed = float(d["step"]), float(d["max_speed"])
         names = set(d["behaviors"])
         follows = d.get("follows", {})
