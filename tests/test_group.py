@@ -99,9 +99,14 @@ def test_group_hands_robots_over_on_a_kill_and_a_join(tmp_path):
         time.sleep(0.5)
         args = ["--rate", str(RATE), "--expect", "2", "--mode", "client", "--connect", ep, "--json"]
         replay = start("replay", *map(str, recs), *args)
-        m3 = _member(tmp_path, ep, M3)  # added mid-run
-        procs += [replay, m3]
+        procs.append(replay)
         t_start = time.time()
+        deadline = time.monotonic() + 30
+        while not all(out[r]["grammar"] for r in robots):  # M3 joins once every robot is served
+            assert time.monotonic() < deadline, "no grammar from some robot"
+            time.sleep(0.05)
+        m3 = _member(tmp_path, ep, M3)  # added mid-run
+        procs.append(m3)
         wait_line(m3, "group cell: joined")
         t_join = time.time()
         wait_line(m3, "analyzing")
