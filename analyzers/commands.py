@@ -463,6 +463,7 @@ def evaluate(a: argparse.Namespace) -> int:
 
         check_folder(a.plots)  # before the evaluation, not after it
     out: dict = {}
+    enc = options.encoding(a, None)  # the codemap's encoding: the models' own when --model is given
     with expected_fit_warnings():
         if a.protocol == "paper":
             out["protocol"] = _protocol(a, paths)
@@ -501,7 +502,7 @@ def evaluate(a: argparse.Namespace) -> int:
     if a.plots:
         from .plots import evaluation_plots
 
-        out["plots"] = [str(p) for p in evaluation_plots(paths, out, Path(a.plots), options.encoding(a, None))]
+        out["plots"] = [str(p) for p in evaluation_plots(paths, out, Path(a.plots), enc)]
         if not a.json:
             print("wrote " + ", ".join(out["plots"]))
     if not out:

@@ -20,8 +20,11 @@ from pagstream.recorders.outputs import replacing  # noqa: E402
 __all__ = ["plot_codemap", "plot_confusion", "plot_accuracy_vs_k", "evaluation_plots"]
 
 
-def plot_codemap(rows: Sequence[np.ndarray], labels: Sequence[str], outcomes: Sequence[str], base: int, path) -> Path:
-    """The paper's Fig. 5: one row per run, one column per symbol, colour = symbol, grouped by outcome."""
+def plot_codemap(
+    rows: Sequence[np.ndarray], labels: Sequence[str], outcomes: Sequence[str], base: int, path, step: str = ""
+) -> Path:
+    """The paper's Fig. 5: one row per run, one column per symbol, colour = symbol, grouped by outcome;
+    ``step`` (e.g. ``"1 mm"``) is named in the title."""
     order = codemap_order(outcomes, [""] * len(rows), labels)
     img = codemap_image([rows[i] for i in order], base)
     h = max(3.0, 0.22 * len(rows) + 1.2)
@@ -30,7 +33,8 @@ def plot_codemap(rows: Sequence[np.ndarray], labels: Sequence[str], outcomes: Se
     ax.set_yticks(range(len(order)))
     ax.set_yticklabels([f"{labels[i]} ({outcomes[i]})" for i in order], fontsize=7)
     ax.set_xlabel("symbol index along the path (1 symbol = 1 unit step)")
-    ax.set_title(f"codemap: DCC{base} symbols per run, successes first (grey = t, straight on; black = no symbol)")
+    at = f", step {step}" if step else ""
+    ax.set_title(f"codemap: DCC{base} symbols per run{at}, successes first (grey = t, straight on; black = no symbol)")
     n_success = sum(o == "success" for o in outcomes)
     if 0 < n_success < len(rows):
         ax.axhline(n_success - 0.5, color="white", linewidth=2)
@@ -101,6 +105,8 @@ def evaluation_plots(paths, out: dict[str, Any], folder: Path, encoding) -> list
     """PNGs of an evaluation: the recordings' codemap (``encoding``: ``pagstream.options.Encoding``),
     and whatever the evaluation ``out`` holds (confusion matrices of ``models``, accuracy against k
     of ``protocol``)."""
+    from pagstream.options import step_text
+
     from .evaluate import load_labelled
 
     runs = load_labelled(paths, *encoding)
@@ -112,6 +118,7 @@ def evaluation_plots(paths, out: dict[str, Any], folder: Path, encoding) -> list
             [r.run.outcome or "?" for r in runs],
             base,
             folder / "codemap.png",
+            step_text(encoding.step),
         )
     ]
     for task, res in out.get("models", {}).items():

@@ -10,13 +10,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
 from . import __version__
 from .errors import PagstreamError
 
-__all__ = ["COMMANDS", "build_parser", "main"]
+__all__ = ["COMMANDS", "build_parser", "entry", "main"]
 
 _RECORDERS = "pagstream.recorders.commands"
 _ANALYZERS = "pagstream.analyzers.commands"
@@ -81,5 +82,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """The ``pagstream`` executable: :func:`main` with stdout kept for what pagstream prints.
+
+    zenoh's Rust logger writes to file descriptor 1, which would mix its log lines into the JSON
+    and tables a user pipes on (``analyze --json | jq``); fd 1 becomes stderr and ``sys.stdout``
+    keeps the original stdout, so every log line goes to stderr."""
+    sys.stdout.flush()
+    out = os.dup(1)
+    os.dup2(2, 1)
+    line = 1 if os.isatty(out) else -1
+    sys.stdout = open(out, "w", buffering=line, encoding=sys.stdout.encoding, errors=sys.stdout.errors)
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()
