@@ -385,6 +385,12 @@ def load_model(path: str | os.PathLike) -> TaskModel:
         except ModelError as e:
             raise ModelError(f"{name}: {e}") from None
     robot_task = Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None
+    named = sorted(robot_task.behaviors) if robot_task is not None else None
+    if named is not None and meta["task"] == "behavior" and named != sorted(meta["classes"]):
+        raise ModelError(
+            f"{name}: meta.json robot_task behaviors {_show(list(robot_task.behaviors))} are not the model's classes "
+            f"{_show(meta['classes'])} (file modified); refusing to load"
+        )
     if robot_task is not None and not math.isclose(robot_task.step, meta["step_m"], rel_tol=1e-9):
         raise ModelError(
             f"{name}: meta.json field 'step_m' is {meta['step_m']:g}, expected the robot_task step, "
@@ -414,8 +420,8 @@ def _check_classes(classes: list[str], payload: dict[str, Any], name: str) -> No
     names edited there would mislabel every prediction)."""
     own = getattr(payload["estimator"], "classes_", None)
     tracker = payload.get("tracker")
-    for what, names in (("estimator", own), ("tracker", getattr(tracker, "states_", None))):
-        if names is not None and sorted(map(str, names)) != sorted(classes):
+    for what, names, key in (("estimator", own, list), ("tracker", getattr(tracker, "states_", None), sorted)):
+        if names is not None and key(map(str, names)) != key(classes):
             raise ModelError(
                 f"{name}: meta.json classes {_show(classes)} are not the {what}'s {_show(list(map(str, names)))} "
                 "(file modified); refusing to load"

@@ -514,6 +514,10 @@ def _meta_cases() -> dict[str, tuple]:
             set_("classes", ["success", "fail"]),
             'classes ["success", "fail"] are not the estimator\'s',
         ),
+        "classes swapped": (  # the order names predict_proba's columns
+            set_("classes", ["success", "failure"]),
+            'classes ["success", "failure"] are not the estimator\'s',
+        ),
         "extras a string": (set_("extras", "yes"), "field 'extras' is \"yes\""),
         "params a list": (set_("params", []), "field 'params' is []"),
         "n_samples a string": (set_("n_samples", "many"), "field 'n_samples' is \"many\""),

@@ -207,6 +207,7 @@ def _task_edit(field, value):
         ("follows", {"approach": {"rotation": -5}}, "robot_task field 'follows'"),
         ("follows", {"approach": {"nowhere": 1}}, "robot_task field 'follows' names behaviors that are not in"),
         ("behaviors", ["approach", "approach"], "robot_task field 'behaviors'"),
+        ("behaviors", ["approach", "rotation", "insertion", "mating", "wipe"], 'robot_task behaviors ["approach"'),
     ],
 )
 def test_a_tampered_robot_task_is_refused_naming_the_file_and_the_field(tmp_path, field, value, says):
