@@ -801,13 +801,15 @@ class _Outputs:
             self.foxglove.put(key, data, log_time)
 
     def forget(self, robot: str) -> None:
-        """A robot the analyzer dropped: its zenoh publishers are undeclared and its Foxglove
-        channels withdrawn (a robot that comes back gets new ones); never raises."""
+        """A robot the analyzer dropped: its zenoh publishers are undeclared, its Foxglove channels
+        withdrawn and its Rerun rows sent (a robot that comes back gets new ones); never raises."""
         try:
             if self.publishers is not None:
                 self.publishers.forget(f"pag/{robot}/")
             if self.foxglove is not None:
                 self.foxglove.withdraw(robot)
+            if self.sink is not None:
+                self.sink.forget_robot(robot)
         except Exception as err:  # an output problem must never stop the analyzer
             log.warning("robot %s: outputs not released (%s: %s)", robot, type(err).__name__, err)
 

@@ -434,6 +434,17 @@ class RerunSink:
         for path in paths:
             self._send(path, self._rows.pop(path) if drop else self._rows[path])
 
+    def forget_robot(self, entity: str) -> None:
+        """A robot the analyzer dropped: its buffered rows go out, and what the sink kept of its run
+        (run start, last behaviors) is forgotten, so a robot that comes back starts its run_time at 0."""
+        if entity in self._robot_paths:
+            with self._guard("flush"):
+                self.flush_robot(entity, drop=True)
+        self._live_start.pop(entity, None)
+        self._live_behavior.pop(entity, None)
+        for key in (entity, entity + "\0outcome", entity + "\0kind"):
+            self._live_predicted.pop(key, None)
+
     def flush_rows(self) -> None:
         """Send every buffered live row now."""
         for robot in list(self._robot_paths):

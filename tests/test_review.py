@@ -177,6 +177,19 @@ def test_live_rows_give_the_same_rows_as_columns(tmp_path):
     assert rows(s, "/robots/hiro/outcome/score").num_rows == len(range(0, run.t.size, 500))
 
 
+def test_a_robot_dropped_and_back_starts_its_run_time_at_zero(tmp_path):
+    """An evicted robot that comes back starts afresh (grammar index 0): in Rerun too."""
+    out = tmp_path / "live.rrd"
+    sink = file_sink(out, "live")
+    for start in (10, 50):  # the robot's clock in s: dropped between its two runs, no final call
+        for i in range(5):
+            sink.log_pose("r", i, start * 10**9 + i * 10**7, (0.0, 0.0, 0.01 * i))
+        sink.forget_robot("r")
+    sink.close()
+    z = rows(store(out), "/robots/r/position/z", index="time")
+    assert ns(z, "run_time") == [i * 10**7 for i in range(5)] * 2
+
+
 def _listening(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None:
     if wait_listening(port, proc, timeout):
         return
