@@ -230,7 +230,11 @@ class Analyzer:
                 if record is None or (skip_wrench and stream == "wrench"):
                     continue
                 if stream == "pose":
-                    pending.setdefault(robot, []).append((record, att, log_time))
+                    mine = pending.get(robot)
+                    if mine is None:
+                        pending[robot] = [(record, att, log_time)]
+                    else:
+                        mine.append((record, att, log_time))
                     continue
                 if robot in pending:
                     self._push_poses(robot, pending.pop(robot))
@@ -307,7 +311,7 @@ class Analyzer:
             n = len(atts)
             e, d = ledger.get(key), delivery.get(robot)
             if e is not None and d is not None:
-                blob = b"".join(atts)
+                blob = atts[0] if n == 1 else b"".join(atts)
                 if len(blob) == 24 * n:
                     sender, expected = e[0], e[1]
                     for _, seq, snd in _SEQ.iter_unpack(blob):
@@ -350,33 +354,42 @@ class Analyzer:
         if self._fit is not None and robot not in self._fitted:
             self._keep_for_fit(robot, poses)
         try:
-            p = self._pipeline(robot)
-            if len(poses) == 1:
+            p = self.robots.get(robot) or self._pipeline(robot)
+            n = len(poses)
+            if n == 1:
                 pose, self._attachment, log_time = poses[0]
-                self._send(robot, p.push(pose, log_time), log_time)
+                self._send(robot, p.push_poses((pose,), log_time), log_time)
                 return
             events = p.push_poses([q for q, _, _ in poses], poses[0][2])
-            n = len(poses)
             if self.sink is not None:
                 self._send(robot, [ev for ev in events if type(ev.record) is rec.Pose], poses[-1][2])
-            rest = [ev for ev in events if type(ev.record) is not rec.Pose]
-            if not rest:
-                return
             start = events[0].sample
+            last = events[n - 1] if len(events) >= n else None
             if (
                 events[0].record is poses[0][0]
-                and events[n - 1].record is poses[-1][0]
-                and (events[n - 1].sample - start == n - 1)
-            ):  # the first n events are the n poses, every one accepted
-                message = {s: s - start for s in range(start, start + n)}
-            else:  # some refused: the accepted poses' own events say which sample each is
-                by_id = {id(q): k for k, (q, _, _) in enumerate(poses)}
-                message = {ev.sample: by_id[id(ev.record)] for ev in events if id(ev.record) in by_id}
-            for ev in rest:
-                _, self._attachment, log_time = poses[message.get(ev.sample, n - 1)]
-                self._send(robot, [ev], log_time)
+                and last is not None
+                and last.record is poses[-1][0]
+                and last.sample - start == n - 1
+            ):
+                for ev in events[n:]:  # the first n events are the n poses, every one accepted
+                    k = ev.sample - start
+                    _, self._attachment, log_time = poses[k if 0 <= k < n else n - 1]
+                    self._send(robot, [ev], log_time)
+                return
+            self._send_refused(robot, poses, events)
         except Exception as err:  # a live analyzer never dies on a bad message
             self.fault(robot, "internal error", f"{type(err).__name__}: {err}", len(poses))
+
+    def _send_refused(self, robot: str, poses: list, events: list[Event]) -> None:
+        """``_push_poses``' events when some of the poses were refused: the accepted poses' own events
+        say which sample each is (an output carries the send and log time of the pose that completed it)."""
+        by_id = {id(q): k for k, (q, _, _) in enumerate(poses)}
+        message = {ev.sample: by_id[id(ev.record)] for ev in events if id(ev.record) in by_id}
+        last = len(poses) - 1
+        for ev in events:
+            if type(ev.record) is not rec.Pose:
+                _, self._attachment, log_time = poses[message.get(ev.sample, last)]
+                self._send(robot, [ev], log_time)
 
     # -- delivery accounting -------------------------------------------------------------------
     def _count(self, robot: str, key: str, seq: int, sender: int, now: float) -> None:
@@ -541,9 +554,9 @@ class Analyzer:
             return
         room = FIT_MAX_POSES - len(kept[0])
         if room > 0:
-            some = [pose for pose, _, _ in poses[:room]]
-            kept[0] += [pose.t_ns for pose in some]
-            kept[1] += [pose.xyz for pose in some]
+            for pose, _, _ in poses[:room]:
+                kept[0].append(pose.t_ns)
+                kept[1].append(pose.xyz)
 
     def _check_fit(self, robot: str) -> None:
         """A robot's first run against the models' training (``check_fit``): one warning line when it

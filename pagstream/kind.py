@@ -998,6 +998,11 @@ class KindTracker:
         except (struct.error, TypeError):  # not plain numbers: the array path converts or refuses them
             self.push([t], [xyz], [quat])
 
+    def push_rows(self, rows: bytes | bytearray) -> None:
+        """Queue accepted poses already packed as ``_POSE_ROW`` rows (t ns, x y z m, quaternion x y
+        z w each): the pipeline's path for a burst of poses; the same as ``push`` of their values."""
+        self._queue += rows
+
     def push_wrench(self, t, w) -> None:
         """Wrench samples (N, N m), shape (n, 6)."""
         try:

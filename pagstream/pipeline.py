@@ -22,6 +22,7 @@ The batch function is, by definition, one push of every pose as a ``PoseBatch`` 
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -41,6 +42,7 @@ __all__ = ["Fault", "Event", "RobotPipeline", "RunResult", "collect", "analyze_r
 FAULT_KINDS = ("nonfinite", "out_of_range", "duplicate", "backwards", "future", "jump")
 MAX_COORDINATE = DEFAULT_MAX_COORDINATE
 """Workspace bound, metres (the encoder's): a coordinate beyond it is refused (``out_of_range``)."""
+_ROW = struct.Struct("<q7d")  # a pose as the kind tracker queues it: t ns, x y z m, quaternion x y z w
 
 
 class Fault(NamedTuple):
@@ -147,7 +149,7 @@ class RobotPipeline:
         """Events for one input record; ``received_ns`` is the receive clock (ns), when known."""
         kind = type(record)
         if kind is Pose:
-            return self._pose(record, received_ns)
+            return self.push_poses((record,), received_ns)
         if kind is PoseBatch:
             return self._batch(record, received_ns)
         if kind is Transition or kind is Wrench:
@@ -163,29 +165,49 @@ class RobotPipeline:
     def push_poses(self, poses: Sequence[Pose], received_ns: int | None = None) -> list[Event]:
         """The events of ``push``ing each pose in turn (the same records, in the same order), with
         one encoder call when all of them are plainly acceptable (finite, in range, in order, no
-        long gap, not ahead of ``received_ns``): what a drained queue of single poses costs."""
-        n = len(poses)
-        if n < 2 or self._held is not None:
-            return [e for p in poses for e in self.push(p, received_ns)]
+        long gap, not ahead of ``received_ns``): what a drained queue of single poses costs. One
+        pose skips the arrays (the encoder's and the kind's one-sample paths)."""
+        last = self._plain(poses, received_ns) if self._held is None else None
+        if last is not None:
+            return self._accept_all(poses, last)
+        return [e for p in poses for e in self._pose(p, received_ns)]
+
+    def _plain(self, poses: Sequence[Pose], received_ns: int | None) -> int | None:
+        """The latest time (ns) of ``poses`` when every one is plainly acceptable, else None."""
         prev, gap, m = self._last_t, self._gap, MAX_COORDINATE
         for p in poses:
             t = p.t_ns
             x, y, z = p.xyz
-            if not (-m <= x <= m and -m <= y <= m and -m <= z <= m) or (prev is not None and not 0 < t - prev <= gap):
-                return [e for p in poses for e in self.push(p, received_ns)]  # NaN fails the range test too
+            if not (-m <= x <= m and -m <= y <= m and -m <= z <= m):  # NaN fails the range test too
+                return None
+            if prev is not None and not 0 < t - prev <= gap:
+                return None
             prev = t
-        if received_ns is not None and self._last_t is None and poses[0].t_ns - received_ns > self._ahead:
-            return [e for p in poses for e in self.push(p, received_ns)]
-        self._last_t = prev
+        if prev is None:  # no poses
+            return None
+        ahead = received_ns is not None and self._last_t is None and poses[0].t_ns - received_ns > self._ahead
+        return None if ahead else prev
+
+    def _accept_all(self, poses: Sequence[Pose], last: int) -> list[Event]:
+        """Poses ``push_poses`` found plainly acceptable (``last``: the latest time, ns): their events."""
+        n = len(poses)
+        self._last_t = last
         self._open_run()
         first = self._sample
         self._sample += n
         self.poses += n
+        if n == 1:
+            p = poses[0]
+            return [Event(first, p), *self._encode(p.t_ns, p.xyz, p.quat, True)]
         out = [Event(first + k, p) for k, p in enumerate(poses)]
-        t = np.array([p.t_ns for p in poses], np.int64)
-        quat = [p.quat for p in poses] if self.kind is not None else None
-        out += self._encode(t, np.array([p.xyz for p in poses], np.float64), quat)
-        return out
+        try:  # one packed row per pose, as the kind queues them: the encoder reads column views
+            rows = bytearray(b"".join([_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses]))
+        except (struct.error, TypeError):  # not plain numbers: numpy converts (or refuses) them
+            t = np.array([p.t_ns for p in poses], np.int64)
+            quat = [p.quat for p in poses] if self.kind is not None else None
+            return out + self._encode(t, np.array([p.xyz for p in poses], np.float64), quat, False)
+        block = np.frombuffer(rows, np.float64).reshape(n, 8)
+        return out + self._encode(block.view(np.int64)[:, 0], block[:, 1:4], rows, False)
 
     def _refusal(self, t: int, received_ns: int | None) -> str | None:
         """Why a finite pose at ``t`` is refused, or "hold"/None (accepted)."""
@@ -230,7 +252,7 @@ class RobotPipeline:
         self._sample += 1
         self.poses += 1
         out = [Event(self._sample - 1, p)]
-        out += self._encode(p.t_ns, p.xyz, p.quat)
+        out += self._encode(p.t_ns, p.xyz, p.quat, True)
         return out
 
     def _batch(self, b: PoseBatch, received_ns: int | None) -> list[Event]:
@@ -258,7 +280,7 @@ class RobotPipeline:
         self._sample += n
         self.poses += n
         out = [Event(first, b)]
-        out += self._encode(t, b.xyz, b.quat)
+        out += self._encode(t, b.xyz, b.quat, False)
         return out
 
     def _open_run(self) -> None:
@@ -266,21 +288,24 @@ class RobotPipeline:
             self._open, self._sample = True, 0
             self.runs += 1
 
-    def _encode(self, t, xyz, quat) -> list[Event]:
-        """Accepted poses (one, or arrays of times ns, positions m and orientations) into the encoder
-        (and the kind tracker): every accepted pose passes here, whichever way it came in; the events
-        of the symbols they complete."""
-        if self.kind is not None:  # kind hook
-            if np.ndim(t) == 0:
-                self.kind.push_one(t, xyz, quat)
+    def _encode(self, t, xyz, quat, one: bool) -> list[Event]:
+        """Accepted poses (``one``: a time ns, a position m and an orientation; else arrays of them,
+        or ``quat`` the kind's packed rows of them) into the encoder (and the kind tracker): every
+        accepted pose passes here, whichever way it came in; the events of the symbols they complete."""
+        kind = self.kind
+        if kind is not None:  # kind hook
+            if one:
+                kind.push_one(t, xyz, quat)
+            elif type(quat) is bytearray:
+                kind.push_rows(quat)
             else:
-                self.kind.push(t, xyz, quat)
+                kind.push(t, xyz, quat)
         g = self._enc.push(t, xyz)
         if not g.symbol.size:
             return []
         if self.classifier is None:
             return self._symbols(g, None)
-        first = self._sample - (1 if np.ndim(t) == 0 else len(t))  # the run's index of xyz's first pose
+        first = self._sample - (1 if one else len(t))  # the run's index of xyz's first pose
         pos = np.asarray(xyz, np.float64).reshape(-1, 3)[g.sample - first]  # where each symbol completed (a copy)
         return self._symbols(g, pos)
 
