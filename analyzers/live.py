@@ -311,7 +311,15 @@ class Analyzer:
             n = len(atts)
             e, d = ledger.get(key), delivery.get(robot)
             if e is not None and d is not None:
-                blob = atts[0] if n == 1 else b"".join(atts)
+                if n == 1 and len(atts[0]) == 24:  # one message on this key (a paced stream)
+                    _, seq, snd = _SEQ.unpack(atts[0])
+                    if seq == e[1] and snd == e[0]:
+                        ledger[key] = (snd, seq + 1, e[2] + 1, e[3], now)
+                        d[0] += 1
+                    else:
+                        self._count(robot, key, seq, snd, now)
+                    continue
+                blob = b"".join(atts)
                 if len(blob) == 24 * n:
                     sender, expected = e[0], e[1]
                     for _, seq, snd in _SEQ.iter_unpack(blob):
@@ -358,7 +366,9 @@ class Analyzer:
             n = len(poses)
             if n == 1:
                 pose, self._attachment, log_time = poses[0]
-                self._send(robot, p.push_poses((pose,), log_time), log_time)
+                events = p.push_one(pose, log_time)
+                if len(events) > 1 or self.sink is not None or events[0].record is not pose:
+                    self._send(robot, events, log_time)  # not just the pose, accepted, that nothing logs
                 return
             events = p.push_poses([q for q, _, _ in poses], poses[0][2])
             if self.sink is not None:

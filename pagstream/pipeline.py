@@ -129,6 +129,7 @@ class RobotPipeline:
         self._held: Pose | None = None
         self.defer = defer_annotations and classifier is not None
         self._deferred: list = []  # grammars whose annotations are still to make (``defer``)
+        self._one = (np.empty(1, np.int64), np.empty((1, 3)))  # one pose's time and position (``push_one``)
 
     @property
     def run_open(self) -> bool:
@@ -149,7 +150,7 @@ class RobotPipeline:
         """Events for one input record; ``received_ns`` is the receive clock (ns), when known."""
         kind = type(record)
         if kind is Pose:
-            return self.push_poses((record,), received_ns)
+            return self.push_one(record, received_ns)
         if kind is PoseBatch:
             return self._batch(record, received_ns)
         if kind is Transition or kind is Wrench:
@@ -167,10 +168,41 @@ class RobotPipeline:
         one encoder call when all of them are plainly acceptable (finite, in range, in order, no
         long gap, not ahead of ``received_ns``): what a drained queue of single poses costs. One
         pose skips the arrays (the encoder's and the kind's one-sample paths)."""
+        if len(poses) == 1:
+            return self.push_one(poses[0], received_ns)
         last = self._plain(poses, received_ns) if self._held is None else None
         if last is not None:
             return self._accept_all(poses, last)
         return [e for p in poses for e in self._pose(p, received_ns)]
+
+    def push_one(self, pose: Pose, received_ns: int | None = None) -> list[Event]:
+        """``push`` of one pose (``received_ns``: the receive clock, ns): the plainly acceptable case
+        (``push_poses``' test) in one call, through the encoder's and the kind's one-sample paths,
+        as a paced stream of single poses needs; anything else takes the checks of ``_pose``."""
+        t = pose.t_ns
+        x, y, z = xyz = pose.xyz
+        last, m = self._last_t, MAX_COORDINATE
+        if not (self._held is None and -m <= x <= m and -m <= y <= m and -m <= z <= m):
+            return self._pose(pose, received_ns)
+        if not (
+            0 < t - last <= self._gap if last is not None else received_ns is None or t - received_ns <= self._ahead
+        ):
+            return self._pose(pose, received_ns)
+        self._last_t = t
+        self._open_run()
+        sample = self._sample
+        self._sample = sample + 1
+        self.poses += 1
+        if self.kind is not None:  # kind hook
+            self.kind.push_one(t, xyz, pose.quat)
+        t1, x1 = self._one
+        t1[0] = t
+        x1[0] = xyz
+        g = self._enc.push(t1, x1)
+        if not g.symbol.size:
+            return [Event(sample, pose)]
+        pos = x1[g.sample - sample] if self.classifier is not None else None  # a copy
+        return [Event(sample, pose), *self._symbols(g, pos)]
 
     def _plain(self, poses: Sequence[Pose], received_ns: int | None) -> int | None:
         """The latest time (ns) of ``poses`` when every one is plainly acceptable, else None."""
@@ -196,9 +228,6 @@ class RobotPipeline:
         first = self._sample
         self._sample += n
         self.poses += n
-        if n == 1:
-            p = poses[0]
-            return [Event(first, p), *self._encode(p.t_ns, p.xyz, p.quat, True)]
         out = [Event(first + k, p) for k, p in enumerate(poses)]
         try:  # one packed row per pose, as the kind queues them: the encoder reads column views
             rows = bytearray(b"".join([_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses]))

@@ -39,14 +39,21 @@ def _poses() -> list[rec.Pose]:
 
 
 def _events(models, poses, sizes, received_ns):
+    """The events of ``poses`` pushed in bursts of ``sizes`` (0: all of them as one ``PoseBatch``,
+    which the faults send pose by pose through the pipeline's checking path: the reference)."""
     p = RobotPipeline("aff", 19, classifier=RollingClassifier.from_models(models), kind=KindTracker.from_models(models))
-    out, i = [], 0
-    for n in sizes:
-        if i >= len(poses):
-            break
-        chunk = poses[i : i + n]
-        out += p.push(chunk[0], received_ns) if n == 1 else p.push_poses(chunk, received_ns)
-        i += n
+    if sizes == 0:
+        t = np.array([q.t_ns for q in poses], np.int64)
+        batch = rec.PoseBatch(t, np.array([q.xyz for q in poses]), np.array([q.quat for q in poses]))
+        out = p.push(batch, received_ns)
+    else:
+        out, i = [], 0
+        for n in sizes:
+            chunk = poses[i : i + n]
+            out += p.push(chunk[0], received_ns) if n == 1 else p.push_poses(chunk, received_ns)
+            i += n
+            if i >= len(poses):
+                break
     out += p.flush()
     # a burst's accepted poses come as its first events, before their symbols: order by sample, poses first
     return sorted(out, key=lambda e: (e.sample, type(e.record) is not rec.Pose)), p.stats()
@@ -56,13 +63,13 @@ def _events(models, poses, sizes, received_ns):
 def test_bursts_of_poses_give_the_events_of_one_pose_at_a_time(models, clock):
     poses = _poses()
     received_ns = poses[0].t_ns if clock else None  # with a receive clock the far future is refused at once
-    one, stats = _events(models, poses, [1] * len(poses), received_ns)
+    one, stats = _events(models, poses, 0, received_ns)
     kinds = [e.record for e in one if type(e.record) is rec.Annotation and e.record.kind]
     assert len(kinds) > 10 and kinds[-1].final and kinds[-1].kind_scores  # the kind is set, to the end
     faults = {e.record.kind for e in one if type(e.record) is Fault}
     assert faults - {"jump"} == {"nonfinite", "duplicate", "backwards", "out_of_range", "future"}
     rng = np.random.default_rng(7)
-    for sizes in ([2] * len(poses), [13] * len(poses), rng.integers(1, 40, len(poses)).tolist()):
+    for sizes in ([1] * len(poses), [2] * len(poses), [13] * len(poses), rng.integers(1, 40, len(poses)).tolist()):
         assert _events(models, poses, sizes, received_ns) == (one, stats)
 
 
