@@ -177,12 +177,12 @@ class RobotPipeline:
 
     def push_one(self, pose: Pose, received_ns: int | None = None) -> list[Event]:
         """``push`` of one pose (``received_ns``: the receive clock, ns): the plainly acceptable case
-        (``push_poses``' test) in one call, through the encoder's and the kind's one-sample paths,
+        (``push_poses``' test, an int time) in one call, through the encoder's and the kind's one-sample paths,
         as a paced stream of single poses needs; anything else takes the checks of ``_pose``."""
         t = pose.t_ns
         x, y, z = xyz = pose.xyz
         last, m = self._last_t, MAX_COORDINATE
-        if not (self._held is None and -m <= x <= m and -m <= y <= m and -m <= z <= m):
+        if not (self._held is None and type(t) is int and -m <= x <= m and -m <= y <= m and -m <= z <= m):
             return self._pose(pose, received_ns)
         if not (
             0 < t - last <= self._gap if last is not None else received_ns is None or t - received_ns <= self._ahead
