@@ -42,6 +42,7 @@ __all__ = [
     "window_features",
     "WindowFeatures",
     "BehaviorTracker",
+    "PauseRule",
     "OutcomeScorer",
     "RollingClassifier",
     "sigmoid",
@@ -115,6 +116,7 @@ class _LinearCache:
         state.pop("_linear_cache", None)
         state.pop("_folded_cache", None)
         state.pop("_successors_cache", None)
+        state.pop("_pause_cache", None)
         return state
 
 
@@ -129,6 +131,7 @@ _N_GEO = 9  # geometry columns: position from the run's first symbol, two direct
 _G_STATE = 8  # geometry state before its ring: 1 / step, raw position, bridged position, jump speed
 _JUMP_STEPS = 4.0  # unit steps: consecutive symbols farther apart (+ the jump speed's reach) are a jump
 _MIN_SECONDS = 1e-3  # s: floor under seconds per symbol, so symbols completed in one sample stay finite
+_NEVER = 2**63 - 1  # ns: a time no pose reaches
 _MAX_LEAVE = 0.99  # the boundary gain never makes leaving a state surer than this
 
 
@@ -695,6 +698,27 @@ class BehaviorTracker(_LinearCache):
                 pick, top = i, alpha[i]
         return best if total < self.HOLD else pick
 
+    def fit_pauses(self, runs) -> BehaviorTracker:
+        """Learn the ``PauseRule`` of the fitted tracker's states from the training runs' poses
+        (``PauseRule.fit``'s ``runs``); kept as plain arrays (``pauses_``: per state the pause
+        length in ns, the behavior to publish at a pause and at its onset; ``pause_theta_``)."""
+        rule = PauseRule(self.step).fit(runs, self.states_)
+        self.pauses_ = np.vstack([rule.tau_ns_, rule.pause_, rule.onset_]).astype(np.int64)
+        self.pause_theta_ = float(rule.theta_)
+        self.__dict__.pop("_pause_cache", None)
+        return self
+
+    def pause_rule(self) -> PauseRule | None:
+        """The learned ``PauseRule``, or None (models saved before it, or one that never publishes)."""
+        if "_pause_cache" in self.__dict__:
+            return self.__dict__["_pause_cache"]
+        rule, p = None, getattr(self, "pauses_", None)
+        if p is not None and (p[1:] >= 0).any():
+            rule = PauseRule(self.step)
+            rule.tau_ns_, rule.pause_, rule.onset_, rule.theta_ = p[0], p[1], p[2], self.pause_theta_
+        self.__dict__["_pause_cache"] = rule
+        return rule
+
     @property
     def first_behavior(self) -> str:
         """What the tracker says before the first symbol: its most likely first behavior (learned)."""
@@ -756,6 +780,108 @@ class BehaviorTracker(_LinearCache):
         if _track_kernel(symbols, t_ns, xyz, window._ist, window._fst, model, alpha, out) != 0:
             raise EncodingError(f"symbols must lie in 0..{window.base - 1} (the model's alphabet), one time each")
         return out
+
+
+class PauseRule:
+    """Between symbols: what the robot's pauses say about the next behavior, learned from the
+    training runs' poses (``fit``), so a behavior that starts from rest is published when the
+    robot starts to move, not one unit step later (its first symbol; from rest that step takes
+    ~15% of a minimum-jerk behavior's time).
+
+    A *pause* of behavior ``s``: no symbol for ``tau_ns_[s]`` (``TAU`` times that behavior's
+    median seconds per symbol in training, at least 2 sample intervals); its *onset*: the first pose after it more than
+    ``theta_`` unit steps from where the robot was when the pause began (re-anchored every
+    ``tau_ns_[s]`` while it moves less, so a slow creep is no onset). At each, the behavior to publish
+    (``pause_[s]``, ``onset_[s]``; -1: keep ``s``) is the one the training runs' frames had most
+    often from there to the next symbol (each frame counted; with the true behavior of the last
+    symbol as ``s``), and ``theta_`` the one of ``THETAS`` under which that rule gets most training
+    frames right; a behavior is published only where it had ``1 + MARGIN`` times the frames of
+    keeping ``s``. So a task whose pauses end inside a behavior keeps it, one whose dwell belongs
+    to the next behavior switches at the pause, and rate and scale come from the data (seconds per
+    symbol, unit steps). It publishes between symbols only: the next symbol's annotation is the
+    tracker's, as without it (kept: its published behavior moving at once confirmed or replaced
+    nothing more on the tasks measured)."""
+
+    TAU = 5.0  # a pause: this many times the behavior's median seconds per symbol without one
+    THETAS = (0.05, 0.1, 0.2, 0.4)  # candidate onset distances, unit steps
+    MARGIN = 0.5  # publish only where that behavior had 1 + MARGIN times the frames of keeping (6 runs are few)
+
+    def __init__(self, step: float = 1.0):
+        self.step = step
+
+    def fit(self, runs, states: list[str]) -> PauseRule:
+        """``runs``: (pose times ns, poses (n, 3) m, the pose index that completed each symbol, the
+        true behavior of every pose, of every symbol) per run."""
+        index = {b: i for i, b in enumerate(states)}
+        k = len(states)
+        secs = [[] for _ in range(k)]
+        for t, _, at, _, sym in runs:
+            d = np.diff(t[at]) / 1e9
+            for s, v in zip(sym[:-1], d, strict=True):
+                if s in index:
+                    secs[index[s]].append(v)
+        med = np.array([np.median(v) if v else np.nan for v in secs])
+        fill = np.nanmedian(med) if np.isfinite(med).any() else 1.0
+        gaps = [np.diff(t) for t, *_ in runs if len(t) > 1]
+        floor = 2.0 * float(np.median(np.concatenate(gaps))) / 1e9 if gaps else 0.0  # 2 samples (symbols per sample)
+        tau = np.maximum(self.TAU * np.where(np.isfinite(med), med, fill), floor)
+        self.tau_ns_ = np.round(tau * 1e9).astype(np.int64)
+        best = None
+        for theta in self.THETAS:
+            frames = np.zeros((2, k, k + 1))  # (pause/onset, state, truth: states + other)
+            self.theta_ = theta
+            for t, xyz, at, truth, sym in runs:
+                self._count(t, xyz, at, [index.get(b, -1) for b in sym], [index.get(b, k) for b in truth], frames)
+            pick = frames[:, :, :k].argmax(axis=2)
+            keep = frames[:, np.arange(k), np.arange(k)]
+            gain = np.take_along_axis(frames[:, :, :k], pick[:, :, None], 2)[:, :, 0] - keep
+            publish = np.where(gain > self.MARGIN * keep, pick, -1)
+            total = float(gain[gain > 0].sum())
+            if best is None or total > best[0]:
+                best = (total, theta, publish)
+        _, self.theta_, publish = best
+        self.pause_, self.onset_ = publish[0].astype(np.int64), publish[1].astype(np.int64)
+        return self
+
+    def _count(self, t, xyz, at, sym, truth, frames) -> None:
+        """Training frames per (event, state of the last symbol, true behavior) from each event on."""
+        ends = np.r_[at[1:], len(t)]
+        for j in range(len(at)):
+            s = sym[j]
+            if s < 0:
+                continue
+            watch = [None, 0, False]
+            start, event = None, -1
+            for i in range(int(np.searchsorted(t, t[at[j]] + self.tau_ns_[s])), ends[j]):
+                e = self.step_pose(watch, s, t[i], xyz[i])
+                if e >= 0:
+                    if start is not None:
+                        np.add.at(frames[event, s], truth[start:i], 1.0)
+                    start, event = i, e
+            if start is not None:
+                np.add.at(frames[event, s], truth[start : ends[j]], 1.0)
+
+    def step_pose(self, watch: list, s: int, t_ns: int, xyz) -> int:
+        """One pose at least ``tau_ns_[s]`` after the last symbol (behavior ``s``): the event it is
+        (0 pause, 1 onset) or -1. ``watch``: [anchor, its time, onset seen], [None, 0, False] after
+        each symbol."""
+        anchor = watch[0]
+        if watch[2]:
+            return -1
+        if anchor is None:
+            watch[0], watch[1] = xyz, t_ns
+            return 0
+        d = math.dist(xyz, anchor)
+        if d >= self.theta_ * self.step:
+            watch[2] = True
+            return 1
+        if t_ns - watch[1] > self.tau_ns_[s]:
+            watch[0], watch[1] = xyz, t_ns
+        return -1
+
+    def publish(self, event: int, s: int) -> int:
+        """The behavior to publish at ``event`` (0 pause, 1 onset) after behavior ``s``; -1: keep."""
+        return int((self.pause_ if event == 0 else self.onset_)[s])
 
 
 @dataclass
@@ -858,6 +984,7 @@ class RollingClassifier:
             self.base = int(tracker.base)
         else:
             self.base = int(scorer.phase_counts().n_symbols)
+        self.pauses = tracker.pause_rule() if tracker is not None and hasattr(tracker, "pause_rule") else None
         self._reset()
 
     @classmethod
@@ -892,6 +1019,8 @@ class RollingClassifier:
         self._alpha = np.zeros(len(self.tracker.states_)) if self.tracker is not None else None
         self._posterior: list[float] | None = None  # the tracker's latest, None before the first symbol
         self._shown: int | None = None  # the state published after it (``BehaviorTracker.publish``)
+        self._watch = [None, 0, False, None]  # ``PauseRule.step_pose``'s, and the state published at the last symbol
+        self.watch_from = _NEVER  # ns: the first time ``at_pose`` can act on (none before the next symbol)
         self._score = 0.0
         self._n = 0
         self._phases = self.scorer.phase_counts() if self.scorer is not None else None
@@ -928,6 +1057,8 @@ class RollingClassifier:
             out.append(self._annotation(times[k], self._score))
         self._t_last = times[-1]
         self._last = out[-1]
+        if self.pauses is not None:
+            self._watched()
         return out
 
     def _push_one(self, symbol: int, t_ns: int, xyz=None) -> Annotation:
@@ -947,7 +1078,41 @@ class RollingClassifier:
         self._add_symbol(symbol)
         self._t_last = t_ns
         self._last = self._annotation(t_ns, self._score)
+        if self.pauses is not None:
+            self._watched()
         return self._last
+
+    def _watched(self) -> None:
+        """After a push: watch the pause that may follow its last symbol (``at_pose``), from when it
+        would be one, if the pause rule publishes anything after the behavior published there."""
+        w, rule, s = self._watch, self.pauses, self._shown
+        w[0], w[2], w[3] = None, False, s
+        active = s is not None and (rule.pause_[s] >= 0 or rule.onset_[s] >= 0)
+        self.watch_from = self._t_last + int(rule.tau_ns_[s]) if active else _NEVER
+
+    def at_pose(self, t_ns: int, xyz) -> str | None:
+        """A pose (int ns, 3 floats m) after the symbols pushed so far, none of which it completed:
+        the behavior to publish now when the tracker's ``PauseRule`` says this pause or its onset
+        starts one, else None. It changes no state the symbols' annotations use (the next symbol's
+        is the tracker's, as without it), so they are the same whether poses come or not. Cheap
+        when the robot is not paused (one comparison)."""
+        if t_ns < self.watch_from:
+            return None
+        rule, w = self.pauses, self._watch
+        s = w[3]
+        e = rule.step_pose(w, s, t_ns, xyz)
+        if w[2]:  # the onset: nothing more to watch until the next symbol
+            self.watch_from = _NEVER
+        nxt = rule.publish(e, s) if e >= 0 else -1
+        if nxt < 0 or nxt == self._shown:
+            return None
+        return self.tracker.states_[nxt]
+
+    @property
+    def pause_wait_ns(self) -> int | None:
+        """The shortest pause (ns) ``at_pose`` can act on, None without a pause rule: poses
+        sooner after a symbol need not be handed to it."""
+        return None if self.pauses is None else int(self.pauses.tau_ns_.min())
 
     def predict_one(self) -> Annotation | None:
         """The latest annotation of the run (None before its first symbol)."""

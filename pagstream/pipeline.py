@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -130,6 +130,9 @@ class RobotPipeline:
         self.defer = defer_annotations and classifier is not None
         self._deferred: list = []  # grammars whose annotations are still to make (``defer``)
         self._one = (np.empty(1, np.int64), np.empty((1, 3)))  # one pose's time and position (``push_one``)
+        self._wait = getattr(classifier, "pause_wait_ns", None)  # ns: poses the classifier's pause rule watches
+        self._sym_t: int | None = None  # the run's latest symbol time (ns), for the pause rule
+        self._ann: Annotation | None = None  # the latest annotation, for the pause rule's
 
     @property
     def run_open(self) -> bool:
@@ -200,7 +203,9 @@ class RobotPipeline:
         x1[0] = xyz
         g = self._enc.push(t1, x1)
         if not g.symbol.size:
-            return [Event(sample, pose)]
+            return [Event(sample, pose)] if self._wait is None else [Event(sample, pose), *self._pause(t, xyz, sample)]
+        if self._wait is not None:
+            self._sym_t = t
         pos = x1[g.sample - sample] if self.classifier is not None else None  # a copy
         return [Event(sample, pose), *self._symbols(g, pos)]
 
@@ -330,6 +335,13 @@ class RobotPipeline:
             else:
                 kind.push(t, xyz, quat)
         g = self._enc.push(t, xyz)
+        wait = self._wait
+        if wait is not None and one:  # one pose (the live path): one comparison when not paused
+            if not g.symbol.size:
+                return self._pause(t, xyz, self._sample - 1)
+            self._sym_t = t
+        elif wait is not None and (g.symbol.size or self._sym_t is not None):
+            return self._watched(t, xyz, g, wait)
         if not g.symbol.size:
             return []
         if self.classifier is None:
@@ -337,6 +349,55 @@ class RobotPipeline:
         first = self._sample - (1 if one else len(t))  # the run's index of xyz's first pose
         pos = np.asarray(xyz, np.float64).reshape(-1, 3)[g.sample - first]  # where each symbol completed (a copy)
         return self._symbols(g, pos)
+
+    def _pause(self, t: int, xyz, sample: int) -> list[Event]:
+        """One pose that completed no symbol: the pause rule's event there, if it is in a pause."""
+        if self.defer:  # the classifier has not seen the deferred symbols yet: the shortest pause
+            paused = self._sym_t is not None and t - self._sym_t >= self._wait
+        else:
+            paused = t >= self.classifier.watch_from
+        return self._watch(t, tuple(xyz), sample) if paused else []
+
+    def _watched(self, t, xyz, g, wait: int) -> list[Event]:
+        """``_encode``'s events when the classifier watches pauses (``RollingClassifier.at_pose``): the
+        symbols' events with, at each pose at least ``wait`` ns after the last symbol that completed
+        none, the behavior the pause rule publishes there (the latest annotation, that behavior)."""
+        ts = np.atleast_1d(np.asarray(t, np.int64))
+        n, first = ts.size, self._sample - ts.size
+        at = g.sample - first
+        k = np.searchsorted(at, np.arange(n), side="right") - 1
+        before = -1 if self._sym_t is None else self._sym_t
+        last = np.where(k >= 0, g.time[np.maximum(k, 0)], before) if at.size else np.full(n, before)
+        done = np.zeros(n, bool)
+        done[at] = True
+        cand = np.flatnonzero(~done & (last >= 0) & (ts - last >= wait))
+        pos = np.asarray(xyz, np.float64).reshape(-1, 3)
+        out, j = [], 0
+        for p in cand.tolist():
+            m = int(np.searchsorted(at, p, side="right"))
+            if m > j:
+                out += self._symbols(Grammar(g.symbol[j:m], g.sample[j:m], g.time[j:m]), pos[at[j:m]])
+                j = m
+            out += self._watch(int(ts[p]), tuple(pos[p].tolist()), first + p)
+        if j < at.size:
+            out += self._symbols(Grammar(g.symbol[j:], g.sample[j:], g.time[j:]), pos[at[j:]])
+        if g.symbol.size:
+            self._sym_t = int(g.time[-1])
+        return out
+
+    def _watch(self, t: int, xyz: tuple, sample: int) -> list[Event]:
+        """A pose for the pause rule: now, or after the deferred symbols' annotations (``defer``)."""
+        if self.defer:
+            self._deferred.append((None, (t, xyz, sample)))
+            return []
+        return self._at_pose(t, xyz, sample)
+
+    def _at_pose(self, t: int, xyz: tuple, sample: int) -> list[Event]:
+        behavior = self.classifier.at_pose(t, xyz)
+        if behavior is None or self._ann is None or behavior == self._ann.behavior:
+            return []
+        self._ann = replace(self._ann, t_ns=t, behavior=behavior)
+        return [Event(sample, self._ann)]
 
     def _symbols(self, g, pos) -> list[Event]:
         """Symbol (and annotation) events; ``pos`` (n, 3): the positions of the samples that
@@ -347,6 +408,8 @@ class RobotPipeline:
         if self.defer:  # the encoder's arrays are views of a block it reuses: copies
             self._deferred.append((Grammar(g.symbol.copy(), g.sample.copy(), g.time.copy()), pos))
         anns = self._annotate(g, pos, samples) if self.classifier is not None and not self.defer else None
+        if anns:
+            self._ann = anns[-1]
         for k, (s, t, sample) in enumerate(zip(g.symbol.tolist(), g.time.tolist(), samples, strict=True)):
             out.append(Event(sample, Symbol(t, self.symbols, s, self._name, self.base)))
             self.symbols += 1
@@ -365,14 +428,19 @@ class RobotPipeline:
         out: list[Event] = []
         deferred, self._deferred = self._deferred, []
         for g, pos in deferred:
+            if g is None:  # a pose the pause rule watches (``_watched``)
+                out += self._at_pose(*pos)
+                continue
             samples = g.sample.tolist()
-            out += [Event(s, a) for s, a in zip(samples, self._annotate(g, pos, samples), strict=True)]
+            anns = self._annotate(g, pos, samples)
+            out += [Event(s, a) for s, a in zip(samples, anns, strict=True)]
+            self._ann = anns[-1] if anns else self._ann
         return out
 
     @property
     def deferred(self) -> int:
         """Symbols whose annotations ``annotations()`` has still to make."""
-        return sum(g.symbol.size for g, _ in self._deferred)
+        return sum(g.symbol.size for g, _ in self._deferred if g is not None)
 
     # -- end of a run -----------------------------------------------------------------------
     def flush(self) -> list[Event]:
@@ -397,7 +465,7 @@ class RobotPipeline:
                 final = self.kind.flush(finals[0] if finals else None)
                 finals = [final] if final is not None else []
             out += [Event(self.sample, a) for a in finals]
-        self._last_t = None
+        self._last_t, self._sym_t, self._ann = None, None, None
         return out
 
     def stats(self) -> dict[str, int]:

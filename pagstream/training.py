@@ -172,6 +172,8 @@ def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int) -> Non
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
         speed = model.robot_task.max_speed if model.robot_task is not None else None
         t = model.tracker = BehaviorTracker(base=base, step=model.step, max_speed=speed).fit(seqs, labels)
+        poses = [(lr.run.t, lr.run.xyz, lr.grammar.sample, behavior_at(lr.run.t, lr.run.transitions)) for lr in with_t]
+        t.fit_pauses([(*p, lab) for p, lab in zip(poses, labels, strict=True)])
         boundary = "boundary " + ("on" if t.boundary_ is not None else "off")  # what it chose, for train's report
         model.params["tracker"] = f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}"
     elif model.task == "outcome":

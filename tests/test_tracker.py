@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from pagstream.analyzers.evaluate import evaluate_model, label_runs, online_metrics
 from pagstream.analyzers.model_files import load_model, save_model
-from pagstream.classifiers import BehaviorTracker, RollingClassifier, window_features
+from pagstream.classifiers import BehaviorTracker, PauseRule, RollingClassifier, window_features
 from pagstream.encoders import AffEncoder
 from pagstream.errors import ModelError
 from pagstream.pipeline import RobotPipeline, collect
@@ -20,7 +20,7 @@ from pagstream.run import behavior_at
 from pagstream.task import Task
 from pagstream.training import expected_fit_warnings, fit_task
 
-from .tasks import pick_and_place
+from .tasks import _RunBuilder, line, pick_and_place
 from .test_stream_checks import CHECK, StreamCase, check_stream, cuts, rolling_case
 
 
@@ -41,9 +41,10 @@ def test_the_tracker_follows_a_cyclic_task_on_held_out_runs(cyclic):
     model, test = cyclic
     on = online_metrics({"behavior": model}, test)
     assert on["runs"] == 6 and on["threshold"] is None
-    # measured 91.6% with the geometry columns (README), 89.8% without them; 85.1% with the plain HMM,
-    # whose window classifier jumped through the cycle in the middle of the long reach and carry arcs
-    assert on["frame_accuracy_all"] >= 0.905
+    # measured 94.1% with the pause rule (README), 91.6% without it (the geometry columns), 89.8% without
+    # them; 85.1% with the plain HMM, whose window classifier jumped through the cycle in the middle of
+    # the long reach and carry arcs
+    assert on["frame_accuracy_all"] >= 0.93
     assert model.tracker.boundary_ is not None and model.tracker.emission_power_ in BehaviorTracker.POWERS
 
 
@@ -56,6 +57,8 @@ def test_the_segment_model_labels_held_out_segments_and_survives_its_model_file(
     save_model(model, tmp_path / "b.pagmodel")
     again = load_model(tmp_path / "b.pagmodel")
     assert evaluate_model(again, test)["confusion"] == res["confusion"]
+    assert again.tracker.pause_rule() is not None and (again.tracker.pauses_ == model.tracker.pauses_).all()
+    assert again.tracker.pause_theta_ == model.tracker.pause_theta_
 
 
 def _reference(tracker: BehaviorTracker, X: np.ndarray) -> np.ndarray:
@@ -248,21 +251,35 @@ def test_the_pipeline_gives_the_tracker_where_each_symbol_completed_however_the_
     pipe = RobotPipeline(model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed)
     batch = collect(pipe.push(PoseBatch(run.t, run.xyz)) + pipe.flush())
     assert batch.grammar.symbol.tolist() == g.symbol.tolist()
+    plain = RollingClassifier.from_models({"behavior": model})
+    plain.pauses = None  # without the pause rule: one annotation per symbol, the classifier's own
+    pipe = RobotPipeline(
+        model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed, classifier=plain
+    )
+    assert collect(pipe.push(PoseBatch(run.t, run.xyz)) + pipe.flush()).annotations == direct[:-1]
+    pipe = RobotPipeline(
+        model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed, classifier=rc
+    )
+    whole = collect(pipe.push(PoseBatch(run.t, run.xyz)) + pipe.flush())
+    assert len(whole.annotations) > len(direct) - 1  # the pause rule published between symbols
+    at_symbols = set(whole.grammar.time.tolist())
+    assert [a for a in whole.annotations if a.t_ns in at_symbols] == direct[:-1]  # and left the symbols' as they were
     rng = np.random.default_rng(1)
     bounds = [0, *sorted(rng.choice(np.arange(1, run.t.size), 40, replace=False).tolist()), run.t.size]
-    for defer in (False, True):
+    singly = list(range(run.t.size + 1))  # every pose on its own: the live path's one-pose push
+    for defer, edges in ((False, bounds), (True, bounds), (False, singly), (True, singly)):
         pipe = RobotPipeline(
             model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed, classifier=rc,
             defer_annotations=defer,
         )  # fmt: skip
         events = []
-        for lo, hi in zip(bounds, bounds[1:], strict=False):
+        for lo, hi in zip(edges, edges[1:], strict=False):
             if hi - lo == 1:
                 events += pipe.push(Pose(int(run.t[lo]), tuple(run.xyz[lo]), (0.0, 0.0, 0.0, 1.0)))
             else:
                 events += pipe.push(PoseBatch(run.t[lo:hi], run.xyz[lo:hi]))
         res = collect(events + pipe.flush())
-        assert res.annotations == direct[:-1], defer
+        assert res.annotations == whole.annotations, (defer, len(edges))
 
 
 def test_a_behavior_model_of_the_older_feature_layout_is_refused_when_loaded_in_one_line(cyclic, tmp_path):
@@ -291,3 +308,49 @@ def test_a_position_that_is_not_a_finite_number_is_refused_and_the_run_goes_on(c
             rc.push(np.array([3, 4]), np.array([5, 6]), np.array([bad, bad]))
     assert [rc.push(*g)[0] for g in good] == [ref.push(*g)[0] for g in good]
     assert rc.flush(40) == ref.flush(40)
+
+
+def _stop_and_go(dwell_in: str, seed: int) -> list:
+    """``go`` (a 5 cm move) and ``turn`` (a 5 cm move across), alternating 3 times, each from rest,
+    with a 0.3-0.6 s dwell before every ``turn`` that belongs to ``dwell_in`` (``go`` or ``turn``);
+    ``go`` follows ``turn`` at once (the pause is its start: published there)."""
+    runs = []
+    for i in range(4):
+        rng = np.random.default_rng([seed, i])
+        b = _RunBuilder(rng, [0.4, 0.0, 0.1], 100.0)
+        for _ in range(3):
+            b.phase("go").travel(line([0.05, 0, 0]), 0.05)
+            if dwell_in == "turn":
+                b.phase("turn")
+            b.dwell(rng.uniform(0.3, 0.6))
+            if dwell_in == "go":
+                b.phase("turn")
+            b.travel(line([0, 0.05, 0]), 0.05)
+        runs.append(b.run(robot="r", run_id=f"sg{i}", source="s", frame_id="w", tracking_m=1e-4, metadata={}))
+    return runs
+
+
+@pytest.mark.parametrize("dwell_in", ["go", "turn"])
+def test_the_pause_rule_publishes_the_next_behavior_where_training_runs_show_it_starts(dwell_in):
+    """A dwell that ends ``go`` keeps ``go`` and publishes ``turn`` when the robot starts to move (its
+    onset); a dwell labelled ``turn`` publishes ``turn`` as soon as it is a pause. Learned from the
+    training poses alone (seconds per symbol, unit steps), never from the names or the order."""
+    runs = _stop_and_go(dwell_in, 3)
+    step = 0.002
+    labelled = label_runs(runs, "aff", 19, step)
+    rows = []
+    for lr in labelled:
+        g = lr.grammar
+        rows.append(
+            (
+                lr.run.t,
+                lr.run.xyz,
+                g.sample,
+                behavior_at(lr.run.t, lr.run.transitions),
+                behavior_at(g.time, lr.run.transitions),
+            )
+        )
+    rule = PauseRule(step).fit(rows, ["go", "turn"])
+    go, turn = 0, 1  # the dwell is go's: publish turn at its onset; turn's: at the pause already
+    assert (rule.pause_[go], rule.onset_[go]) == ((-1, turn) if dwell_in == "go" else (turn, turn))
+    assert 0 < rule.theta_ <= 0.4 and (rule.tau_ns_ > 0).all()
