@@ -61,7 +61,7 @@ FIT_MAX_POSES = 20_000
 checked on these), for at most ``FIT_MAX_ROBOTS`` robots at once (others: on a later run)."""
 FIT_MAX_ROBOTS = 64
 _SEQ = struct.Struct("<qQQ")  # replay's attachment: send time ns, sequence number, sender id
-_COUNTERS = ("runs", "poses", "symbols", "jumps")
+_COUNTERS = ("runs", "poses", "symbols", "jumps", "orientations_held")
 
 
 class Analyzer:
@@ -137,7 +137,7 @@ class Analyzer:
         self.evicted_faults: dict[str, int] = {}
         self._seen: dict[str, float] = {}
         self._said: dict[str, tuple[str, str]] = {}
-        self._warned_loss: set[str] = set()
+        self._warned: set[tuple[str, str]] = set()  # (robot, "loss" or "orientation"): told once
         self._attachment = None
         self._routes: dict[str, tuple[str, str, bool]] = {}  # key -> robot, stream, wanted
         self._robot_keys: dict[str, list[str]] = {}  # robot -> its keys in _routes
@@ -420,8 +420,8 @@ class Analyzer:
         d[0] += 1
         if gap:
             d[1] += gap
-            if gap > 0 and robot not in self._warned_loss:
-                self._warned_loss.add(robot)
+            if gap > 0 and (robot, "loss") not in self._warned:
+                self._warned.add((robot, "loss"))
                 log.warning(
                     "robot %s: %d message(s) lost on %s (sequence number %d, expected %d); further losses are "
                     "only counted",
@@ -497,7 +497,11 @@ class Analyzer:
             elif kind is rec.Annotation:
                 self._annotation(robot, sample, r, log_time)
             elif kind is Fault:
-                if r.kind != "jump":  # bridged jumps are counted per robot (stats), not refused input
+                if r.kind == "orientation":  # kept poses, counted per robot (stats): said once per robot
+                    if (robot, "orientation") not in self._warned:
+                        self._warned.add((robot, "orientation"))
+                        log.warning("robot %s: %d pose(s) of a run with %s", robot, r.count, r.detail)
+                elif r.kind != "jump":  # bridged jumps are counted per robot (stats), not refused input
                     self.fault(robot, r.kind, r.detail, r.count)
             elif kind is rec.Transition:
                 self._check_behavior(robot, r.behavior)
@@ -650,7 +654,7 @@ class Analyzer:
             self._fit.pop(robot, None)  # a run that never ended is not checked
         self.resumed.discard(robot)
         self._said.pop(robot, None)
-        self._warned_loss.discard(robot)
+        self._warned -= {(robot, "loss"), (robot, "orientation")}
         for k in self._robot_keys.pop(robot, ()):
             self._routes.pop(k, None)
         p = self.robots.pop(robot, None)

@@ -170,8 +170,8 @@ _RAW, _REL, _MIN, _MAX, _AMIN, _AMAX = 0, 6, 15, 24, 33, 42  # 6 raw channels, t
 _Q, _QC, _PATH, _CREL, _CPATH = 51, 55, 59, 60, 69  # last unit orientation, correction, path (m), at contact
 _W0, _WSUM, _WMIN, _WMAX, _WLAST = 70, 76, 82, 88, 94  # wrench: first sample, then relative to it
 _F_SIZE = 100
-_N, _T0, _TLAST, _TC, _CONTACT, _HEAD, _COUNT, _WN = range(8)  # int64 slots, after the floats
-_ST_SIZE = _F_SIZE + 8
+_N, _T0, _TLAST, _TC, _CONTACT, _HEAD, _COUNT, _WN, _HELD = range(9)  # int64 slots, after the floats
+_ST_SIZE = _F_SIZE + 9
 _GEOMETRY = 7 * len(CHANNELS) + 9  # the pose, path and duration columns
 _TAIL_ROWS = 64  # first capacity of the tail (rows of path and position), doubled when full
 
@@ -200,16 +200,16 @@ def _qmul(ax, ay, az, aw, bx, by, bz, bw):
 @numba.njit(cache=True, inline="always")
 def _unit(st, qx, qy, qz, qw, first):
     """``unit_quaternions`` of one orientation: scaled to unit length, or, with no direction (all
-    zero or not finite), the run's previous one (identity at the start)."""
+    zero or not finite), the run's previous one (identity at the start); and whether it had one."""
     scale = max(abs(qx), abs(qy), abs(qz), abs(qw))
     finite = np.isfinite(qx) and np.isfinite(qy) and np.isfinite(qz) and np.isfinite(qw)
     if not (finite and scale > 0):
         if first:
-            return 0.0, 0.0, 0.0, 1.0
-        return st[_Q], st[_Q + 1], st[_Q + 2], st[_Q + 3]
+            return 0.0, 0.0, 0.0, 1.0, False
+        return st[_Q], st[_Q + 1], st[_Q + 2], st[_Q + 3], False
     x, y, z, w = qx / scale, qy / scale, qz / scale, qw / scale
     norm = np.sqrt(x * x + y * y + z * z + w * w)
-    return x / norm, y / norm, z / norm, w / norm
+    return x / norm, y / norm, z / norm, w / norm, True
 
 
 @numba.njit(cache=True, inline="always")
@@ -253,7 +253,9 @@ def _step(st, iv, t, row, max_speed, max_jump):
     """One accepted pose (``row``: t bits, x y z, quaternion x y z w) into the state; the step
     (displacement, change of angles) is left out at a jump, as in ``KindFeatures``."""
     first = iv[_N] == 0
-    ux, uy, uz, uw = _unit(st, row[4], row[5], row[6], row[7], first)
+    ux, uy, uz, uw, usable = _unit(st, row[4], row[5], row[6], row[7], first)
+    if not usable:
+        iv[_HELD] += 1
     roll, pitch, yaw = _rpy(ux, uy, uz, uw)
     if first:
         iv[_T0] = t
@@ -462,6 +464,11 @@ class KindFeatures:
     def t_last(self) -> int:
         """Time of the latest pose (ns; 0 before any)."""
         return int(self._iv[_TLAST])
+
+    @property
+    def orientations_held(self) -> int:
+        """Poses pushed with no usable orientation (all zero or not finite): the one before held."""
+        return int(self._iv[_HELD])
 
     def push(self, t, xyz, quat) -> None:
         """Add accepted poses: times (int ns, increasing), positions (m), quaternions (x, y, z, w)."""
@@ -960,6 +967,7 @@ class KindTracker:
         self.model = model
         self.settings = settings
         self.every_s = every_s
+        self.orientations_held = 0  # the last finished run's poses with no usable orientation
         self._reset()
 
     @classmethod
@@ -1081,6 +1089,7 @@ class KindTracker:
         """End the run: ``final`` (the final annotation, or None) with the kind of the whole run;
         the state is reset for the next run."""
         self._integrate(None)
+        self.orientations_held = self._feats.orientations_held  # the run's, for the pipeline's count
         out = None
         if final is not None and self._feats.n:
             self._evaluate()

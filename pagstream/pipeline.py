@@ -39,15 +39,16 @@ if TYPE_CHECKING:  # the classifier brings scikit-learn; a pipeline without one 
 
 __all__ = ["Fault", "Event", "RobotPipeline", "RunResult", "collect", "analyze_run", "FAULT_KINDS", "MAX_COORDINATE"]
 
-FAULT_KINDS = ("nonfinite", "out_of_range", "duplicate", "backwards", "future", "jump")
+FAULT_KINDS = ("nonfinite", "out_of_range", "duplicate", "backwards", "future", "jump", "orientation")
 MAX_COORDINATE = DEFAULT_MAX_COORDINATE
 """Workspace bound, metres (the encoder's): a coordinate beyond it is refused (``out_of_range``)."""
 _ROW = struct.Struct("<q7d")  # a pose as the kind tracker queues it: t ns, x y z m, quaternion x y z w
 
 
 class Fault(NamedTuple):
-    """Input the pipeline refused (``count`` poses of one ``kind``, see ``FAULT_KINDS``), or, for
-    ``jump``, the samples it bridged as a change of reference (counted when the run ends)."""
+    """Input the pipeline refused (``count`` poses of one ``kind``, see ``FAULT_KINDS``), or, counted
+    when the run ends, poses it kept: for ``jump`` the samples it bridged as a change of reference, for
+    ``orientation`` those with no usable orientation (the failure-kind features held the one before)."""
 
     kind: str
     count: int = 1
@@ -123,6 +124,7 @@ class RobotPipeline:
         self.runs = 0
         self.poses = 0
         self.jumps = 0  # samples bridged as a change of reference, over finished runs
+        self.orientations_held = 0  # poses kept without a usable orientation (the kind's), finished runs
         self._open = False
         self._sample = 0  # accepted poses in this run
         self._last_t: int | None = None
@@ -464,12 +466,23 @@ class RobotPipeline:
             if self.kind is not None:  # kind hook
                 final = self.kind.flush(finals[0] if finals else None)
                 finals = [final] if final is not None else []
+                held = self.kind.orientations_held
+                self.orientations_held += held
+                if held:
+                    why = "no usable orientation (all zero or not finite): the kind features held the one before"
+                    out.append(Event(self.sample, Fault("orientation", held, why)))
             out += [Event(self.sample, a) for a in finals]
         self._last_t, self._sym_t, self._ann = None, None, None
         return out
 
     def stats(self) -> dict[str, int]:
-        return {"runs": self.runs, "poses": self.poses, "symbols": self.symbols, "jumps": self.jumps}
+        return {
+            "runs": self.runs,
+            "poses": self.poses,
+            "symbols": self.symbols,
+            "jumps": self.jumps,
+            "orientations_held": self.orientations_held,
+        }
 
 
 @dataclass

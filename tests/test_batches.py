@@ -132,3 +132,22 @@ def test_replay_schedule_batches_poses_and_staggers_robots():
     assert len(looped) == 2 * len(plain)
     r1 = [rec.Pose.from_json(d).t_ns for _, _, k, d in looped if k == "pag/robot-1/pose"]
     assert np.all(np.diff(r1) > 0)
+
+
+def test_a_live_robot_whose_poses_lack_an_orientation_is_analysed_counted_and_told_once(tmp_path, caplog):
+    run = read_run(TWO[0])
+    zero = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 0.0}  # a driver that does not know the orientation
+    msgs = []
+    for i, (t, p) in enumerate(zip(run.t.tolist(), run.xyz.tolist(), strict=True)):
+        d = rec.Pose(t, tuple(p)).to_json()
+        if i < 30:
+            d["pose"]["orientation"] = zero
+        msgs.append(("pag/r0/pose", json.dumps(d).encode()))
+    msgs.append(("pag/r0/outcome", rec.dumps(rec.Outcome(int(run.t[-1]), run.outcome).to_json())))
+    with caplog.at_level("WARNING", logger="pagstream"):
+        outs, stats = _analyze(msgs, tmp_path / "r.rrd")
+    assert stats["robots"]["r0"]["orientations_held"] == 30 and stats["robots"]["r0"]["poses"] == run.t.size
+    assert "orientation" not in stats["faults"].get("r0", {})  # kept, not refused
+    said = [r.getMessage() for r in caplog.records if "orientation" in r.getMessage()]
+    assert len(said) == 1 and "robot r0: 30 pose(s)" in said[0], said
+    assert sum(1 for _, s, d in outs if s == "annotation" and json.loads(d).get("final")) == 1

@@ -244,6 +244,25 @@ def test_online_kind_from_first_contact_on_and_any_chunking(models, synthetic):
     assert anns2 == [*anns, whole.final]
 
 
+def test_poses_without_a_usable_orientation_are_kept_counted_and_hold_the_one_before(models, synthetic):
+    """An all-zero quaternion (a driver's "unknown") or a NaN one: the pose and its position are kept,
+    the kind features hold the orientation before it, and the run's end counts them."""
+    from dataclasses import replace
+
+    _, test = synthetic
+    run = next(lr.run for lr in test if lr.run.kind == "+x+r")
+    quat, held = run.quat.copy(), run.quat.copy()
+    quat[100:150], held[100:150] = 0.0, run.quat[99]
+    quat[200, 2], held[200] = np.nan, run.quat[199]
+    pipe = _pipeline(models)
+    bad = analyze_run(replace(run, quat=quat), pipe)
+    ref = analyze_run(replace(run, quat=held), _pipeline(models))
+    assert bad.faults == {**ref.faults, "orientation": 51} and "orientation" not in ref.faults
+    assert bad.sample.size == ref.sample.size == run.t.size  # nothing refused
+    assert bad.annotations == ref.annotations and bad.final == ref.final
+    assert pipe.stats()["orientations_held"] == 51
+
+
 def test_annotation_json_keeps_old_fields_and_adds_the_kind():
     old = records.Annotation(5, "approach", {"approach": 1.0}, "success", 0.1)
     assert "kind" not in old.to_json()
