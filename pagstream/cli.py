@@ -88,9 +88,12 @@ def entry() -> None:
     zenoh's Rust logger writes to file descriptor 1, which would mix its log lines into the JSON
     and tables a user pipes on (``analyze --json | jq``); fd 1 becomes stderr and ``sys.stdout``
     keeps the original stdout, so every log line goes to stderr."""
-    sys.stdout.flush()
-    out = os.dup(1)
-    os.dup2(2, 1)
+    try:
+        sys.stdout.flush()
+        out = os.dup(1)
+        os.dup2(2, 1)
+    except (OSError, ValueError, AttributeError):  # stdout or stderr closed: nothing to keep apart
+        sys.exit(main())
     line = 1 if os.isatty(out) else -1
     sys.stdout = open(out, "w", buffering=line, encoding=sys.stdout.encoding, errors=sys.stdout.errors)
     sys.exit(main())
