@@ -96,7 +96,16 @@ def entry() -> None:
         sys.exit(main())
     line = 1 if os.isatty(out) else -1
     sys.stdout = open(out, "w", buffering=line, encoding=sys.stdout.encoding, errors=sys.stdout.errors)
-    sys.exit(main())
+    code = main()
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:  # the reader left (``| head``): as main says, not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), out)  # so the flush at exit has nowhere to fail
+    except OSError as err:  # a full disk: what was printed is not all there
+        os.dup2(os.open(os.devnull, os.O_WRONLY), out)
+        print(f"pagstream: error: stdout: {err.strerror or err}", file=sys.stderr)
+        code = code or 2
+    sys.exit(code)
 
 
 if __name__ == "__main__":
