@@ -257,7 +257,21 @@ class Analyzer:
             self._ends[robot] = (record, att, log_time)
             return
         self._attachment = att
-        self._send(robot, self._pipeline(robot).push(record, log_time), log_time)
+        p = self._pipeline(robot)
+        self._send(robot, p.push(record, log_time), log_time)
+        if p.watched:
+            self._note_watched(robot, p, log_time)
+
+    def _note_watched(self, robot: str, p: RobotPipeline, log_time: int) -> None:
+        """Poses the pipeline queued for its pause rule (``defer``): what the rule publishes there is
+        made with the robot's waiting annotations (``annotate``, at the next tick at the latest),
+        with this send and log time."""
+        waiting = self._later.setdefault(robot, {})
+        for sample in p.watched:
+            if sample not in waiting:
+                waiting[sample] = (self._attachment, log_time)
+                self._n_later += 1
+        p.watched.clear()
 
     def annotate_some(self) -> bool:
         """Make what waits for one robot (``defer_annotations``: its annotations, then its run's end;
@@ -367,10 +381,15 @@ class Analyzer:
             if n == 1:
                 pose, self._attachment, log_time = poses[0]
                 events = p.push_one(pose, log_time)
+                if p.watched:
+                    self._note_watched(robot, p, log_time)
                 if len(events) > 1 or self.sink is not None or events[0].record is not pose:
                     self._send(robot, events, log_time)  # not just the pose, accepted, that nothing logs
                 return
             events = p.push_poses([q for q, _, _ in poses], poses[0][2])
+            if p.watched:
+                self._attachment = poses[-1][1]
+                self._note_watched(robot, p, poses[-1][2])
             if self.sink is not None:
                 self._send(robot, [ev for ev in events if type(ev.record) is rec.Pose], poses[-1][2])
             start = events[0].sample

@@ -382,6 +382,7 @@ def load_model(path: str | os.PathLike) -> TaskModel:
     if payload.get("tracker") is not None:  # a tracker of an older feature layout: refused here, not per symbol
         try:
             payload["tracker"].kernel_parts()
+            payload["tracker"].pause_rule()
         except ModelError as e:
             raise ModelError(f"{name}: {e}") from None
     robot_task = Task.from_json(meta["robot_task"], f"{name}: meta.json") if meta.get("robot_task") else None
@@ -419,13 +420,17 @@ def _check_classes(classes: list[str], payload: dict[str, Any], name: str) -> No
     """ModelError unless ``meta.json``'s classes are the estimators' (meta.json is not under the hash:
     names edited there would mislabel every prediction)."""
     own = getattr(payload["estimator"], "classes_", None)
-    tracker = payload.get("tracker")
-    for what, names, key in (("estimator", own, list), ("tracker", getattr(tracker, "states_", None), sorted)):
-        if names is not None and key(map(str, names)) != key(classes):
-            raise ModelError(
-                f"{name}: meta.json classes {_show(classes)} are not the {what}'s {_show(list(map(str, names)))} "
-                "(file modified); refusing to load"
-            )
+    states = getattr(payload.get("tracker"), "states_", None)
+    if own is not None and list(map(str, own)) != classes:
+        raise ModelError(
+            f"{name}: meta.json classes {_show(classes)} are not the estimator's {_show(list(map(str, own)))} "
+            "(file modified); refusing to load"
+        )
+    if states is not None and not set(map(str, states)) <= set(classes):  # a behavior with no symbol has no state
+        raise ModelError(
+            f"{name}: meta.json classes {_show(classes)} do not hold the tracker's {_show(list(map(str, states)))} "
+            "(file modified); refusing to load"
+        )
 
 
 def _kind_settings(d: Any, name: str):

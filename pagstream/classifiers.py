@@ -713,11 +713,25 @@ class BehaviorTracker(_LinearCache):
         if "_pause_cache" in self.__dict__:
             return self.__dict__["_pause_cache"]
         rule, p = None, getattr(self, "pauses_", None)
+        if p is not None:
+            self._check_pauses(p)
         if p is not None and (p[1:] >= 0).any():
             rule = PauseRule(self.step)
             rule.tau_ns_, rule.pause_, rule.onset_, rule.theta_ = p[0], p[1], p[2], self.pause_theta_
         self.__dict__["_pause_cache"] = rule
         return rule
+
+    def _check_pauses(self, p) -> None:
+        """ModelError unless ``pauses_`` and ``pause_theta_`` are what ``fit_pauses`` makes (a model
+        file is data: a crafted one must not index out of range or fire at every pose)."""
+        k = len(self.states_)
+        if not (isinstance(p, np.ndarray) and p.dtype == np.int64 and p.shape == (3, k)):
+            raise ModelError(f"tracker field 'pauses_' is not 3 rows of {k} integers (one column per behavior)")
+        if not ((p[0] > 0).all() and ((p[1:] >= -1) & (p[1:] < k)).all()):
+            raise ModelError(f"tracker field 'pauses_' holds a pause length <= 0 ns or a behavior outside -1..{k - 1}")
+        theta = getattr(self, "pause_theta_", None)
+        if type(theta) not in (int, float) or not 0 < theta < math.inf:
+            raise ModelError(f"tracker field 'pause_theta_' is {theta!r}, expected a positive number of unit steps")
 
     @property
     def first_behavior(self) -> str:

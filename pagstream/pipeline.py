@@ -135,6 +135,7 @@ class RobotPipeline:
         self._wait = getattr(classifier, "pause_wait_ns", None)  # ns: poses the classifier's pause rule watches
         self._sym_t: int | None = None  # the run's latest symbol time (ns), for the pause rule
         self._ann: Annotation | None = None  # the latest annotation, for the pause rule's
+        self.watched: list[int] = []  # samples queued for the pause rule (``defer``), for the caller to note
 
     @property
     def run_open(self) -> bool:
@@ -391,6 +392,7 @@ class RobotPipeline:
         """A pose for the pause rule: now, or after the deferred symbols' annotations (``defer``)."""
         if self.defer:
             self._deferred.append((None, (t, xyz, sample)))
+            self.watched.append(sample)
             return []
         return self._at_pose(t, xyz, sample)
 
@@ -429,6 +431,7 @@ class RobotPipeline:
         """The annotation events of the symbols ``push`` returned without them (``defer``), in order."""
         out: list[Event] = []
         deferred, self._deferred = self._deferred, []
+        self.watched.clear()
         for g, pos in deferred:
             if g is None:  # a pose the pause rule watches (``_watched``)
                 out += self._at_pose(*pos)

@@ -354,3 +354,86 @@ def test_the_pause_rule_publishes_the_next_behavior_where_training_runs_show_it_
     go, turn = 0, 1  # the dwell is go's: publish turn at its onset; turn's: at the pause already
     assert (rule.pause_[go], rule.onset_[go]) == ((-1, turn) if dwell_in == "go" else (turn, turn))
     assert 0 < rule.theta_ <= 0.4 and (rule.tau_ns_ > 0).all()
+
+
+def test_a_live_analyzer_sends_the_pause_rules_behavior_before_the_next_symbol(cyclic):
+    """Live annotations wait for the intake to be idle (or the next tick), not for the next symbol: a
+    behavior the pause rule publishes during a pause goes out before any later symbol."""
+    import json
+
+    from pagstream import records as rec
+    from pagstream.analyzers.live import Analyzer
+
+    model, test = cyclic
+    run = test[2].run
+    outs: list[tuple[str, dict]] = []
+    an = Analyzer(
+        step=model.step, max_speed=model.robot_task.max_speed, models={"behavior": model},
+        emit=lambda r, s, d, lt, att: outs.append((s, json.loads(d))), defer_annotations=True,
+    )  # fmt: skip
+    for t, p in zip(run.t.tolist(), run.xyz.tolist(), strict=True):
+        an.handle("pag/r/pose", rec.dumps(Pose(t, tuple(p)).to_json()), t)
+        an.annotate_some()  # a paced robot: the intake is idle between its poses
+    an.close()
+    symbol_times = {rec.ns_from_stamp(d["timestamp"]) for s, d in outs if s == "grammar"}
+    latest, paused = -1, 0
+    for s, d in outs:
+        t = rec.ns_from_stamp(d["timestamp"])
+        if s == "grammar":
+            latest = max(latest, t)
+        elif s == "annotation" and t not in symbol_times and not d.get("final"):
+            paused += 1
+            assert t >= latest, f"a pause annotation at {t} ns came after the symbol at {latest} ns"
+    assert paused > 0  # the rule published between symbols
+    pipe = RobotPipeline(
+        model.encoder.lower(), model.base, model.step, max_speed=model.robot_task.max_speed,
+        classifier=RollingClassifier.from_models({"behavior": model}),
+    )  # fmt: skip
+    batch = collect(pipe.push(PoseBatch(run.t, run.xyz)) + pipe.flush())
+    live = [rec.Annotation.from_json(d) for s, d in outs if s == "annotation"]
+    assert [a.behavior for a in live] == [a.behavior for a in [*batch.annotations, batch.final]]
+
+
+def test_a_model_with_a_behavior_that_never_moves_saves_and_loads(tmp_path):
+    """A ``grip`` during which the arm stands still gives no symbol, so the tracker has no state for
+    it while the segment model keeps it as a class: the file ``train`` writes must load."""
+    runs = []
+    for i in range(6):
+        rng = np.random.default_rng([7, i])
+        b = _RunBuilder(rng, [0.4, 0.0, 0.1], 100.0)
+        b.phase("reach").travel(line([0.1, 0, 0]), 0.1)
+        b.phase("grip").dwell(rng.uniform(0.3, 0.6))
+        b.phase("lift").travel(line([0, 0, 0.1]), 0.1)
+        runs.append(b.run(robot="r", run_id=f"g{i}", source="s", frame_id="w", tracking_m=1e-4, metadata={}))
+    task = Task.from_runs(runs)
+    with expected_fit_warnings():
+        model = fit_task(label_runs(runs, "aff", 19, task.step, task.max_speed), "behavior", encoder="AFF", base=19,
+                         step=task.step, max_speed=task.max_speed)  # fmt: skip
+    assert "grip" in model.classes and "grip" not in model.tracker.states_
+    save_model(model, tmp_path / "grip.pagmodel")
+    assert load_model(tmp_path / "grip.pagmodel").classes == model.classes
+
+
+@pytest.mark.parametrize(
+    "field, value, says",
+    [
+        ("pauses_", lambda p: p[:, :2], "'pauses_' is not 3 rows of 5 integers"),
+        ("pauses_", lambda p: p.astype(float), "'pauses_' is not 3 rows"),
+        ("pauses_", lambda p: np.vstack([p[:1], p[1:] * 0 + 7]), "a behavior outside -1..4"),
+        ("pauses_", lambda p: np.vstack([p[:1] * 0, p[1:]]), "a pause length <= 0 ns"),
+        ("pause_theta_", lambda v: float("nan"), "'pause_theta_' is nan"),
+        ("pause_theta_", lambda v: "0.1", "'pause_theta_' is '0.1'"),
+    ],
+)
+def test_a_crafted_pause_rule_is_refused_when_the_model_loads(cyclic, tmp_path, field, value, says):
+    """The pause rule's arrays index the behaviors and time every pose: a model file whose values are
+    not what training makes is a one-line ModelError naming the file, not a run-time fault per pose."""
+    import copy
+
+    model = copy.deepcopy(cyclic[0])
+    setattr(model.tracker, field, value(getattr(model.tracker, field)))
+    model.tracker.__dict__.pop("_pause_cache", None)
+    save_model(model, tmp_path / "crafted.pagmodel")
+    with pytest.raises(ModelError, match="crafted.pagmodel: tracker field") as err:
+        load_model(tmp_path / "crafted.pagmodel")
+    assert says in str(err.value) and "\n" not in str(err.value)
