@@ -904,10 +904,10 @@ def serve(a, models: dict | None, encoding) -> int:
             on_evict=out.forget,
         )  # fmt: skip
         _load_kernels(models)
-        ok = False
+        ok = read_all = False
         try:
             if a.mcap:
-                _serve_mcap(a, an, stop)
+                read_all = _serve_mcap(a, an, stop)
             else:
                 _serve_zenoh(a, session, an, out, stop, group)
             ok = True
@@ -925,6 +925,9 @@ def serve(a, models: dict | None, encoding) -> int:
     print(json.dumps({"stats": stats}), file=sys.stdout)
     if an.error is not None:  # --strict: a robot's first run did not fit the models
         raise an.error
+    if a.mcap and not read_all:
+        print("pagstream: analyze --mcap interrupted: the stats cover the messages read until then", file=sys.stderr)
+        return 130
     return 3 if getattr(a, "ros2", False) and stats["totals"].get("lost") else 0  # rmw_zenoh's sequence gaps
 
 
@@ -952,8 +955,9 @@ def _freeze_startup_objects() -> None:
     gc.freeze()
 
 
-def _serve_mcap(a, an: Analyzer, stop) -> None:
-    """``analyze --mcap``: the recordings' messages in bursts, as the intake thread hands them over."""
+def _serve_mcap(a, an: Analyzer, stop) -> bool:
+    """``analyze --mcap``: the recordings' messages in bursts, as the intake thread hands them over;
+    whether every message was read (False: stopped by SIGINT or SIGTERM)."""
     from pagstream.progress import status
     from pagstream.recorders.ros import RosOptions  # MCAP readers: only with --mcap
     from pagstream.recorders.sources import recording_paths
@@ -969,10 +973,11 @@ def _serve_mcap(a, an: Analyzer, stop) -> None:
     while not stop.is_set():
         chunk = [(k, d, t, None) for k, d, t in itertools.islice(inputs, BURST)]
         if not chunk:
-            break
+            if not an.totals().get("poses"):
+                raise InputError(f"{', '.join(map(str, paths))}: no /pag/<robot>/pose messages (nor ROS poses)")
+            return True
         an.handle_many(chunk)
-    if not stop.is_set() and not an.totals().get("poses"):
-        raise InputError(f"{', '.join(map(str, paths))}: no /pag/<robot>/pose messages (nor ROS poses)")
+    return False
 
 
 def _acknowledger(an: Analyzer, received_key: str):

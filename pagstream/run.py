@@ -112,16 +112,14 @@ def segment_grammar(grammar: Grammar, transitions: list[tuple[int, str]]) -> lis
 
 
 def _finite_rows(run: Run) -> tuple[np.ndarray, np.ndarray | None]:
-    """Which poses (position and orientation) and which wrench samples hold only finite values."""
-    poses = np.isfinite(run.xyz).all(1)
-    if run.quat is not None:
-        poses &= np.isfinite(run.quat).all(1)
-    return poses, None if run.wrench is None else np.isfinite(run.wrench).all(1)
+    """Which poses (their position) and which wrench samples hold only finite values."""
+    return np.isfinite(run.xyz).all(1), None if run.wrench is None else np.isfinite(run.wrench).all(1)
 
 
 def nonfinite_samples(run: Run) -> tuple[int, int]:
-    """``(poses, wrench samples)`` of a run with a value that is not finite (a NaN from a sensor or a
-    bag): ``run_records`` leaves them out, since JSON has no NaN (the encoder refuses such poses too)."""
+    """``(poses, wrench samples)`` of a run with a value that is not finite (a NaN position from a
+    sensor or a bag): ``run_records`` leaves them out, since JSON has no NaN (the encoder refuses such
+    poses too)."""
     poses, wrench = _finite_rows(run)
     return int(np.count_nonzero(~poses)), 0 if wrench is None else int(np.count_nonzero(~wrench))
 
@@ -129,9 +127,11 @@ def nonfinite_samples(run: Run) -> tuple[int, int]:
 def run_records(run: Run) -> list[tuple[int, int, Any]]:
     """``(time ns, order, record)`` for every message of a run, sorted by time: transitions first
     at equal times, then poses, wrenches, and the outcome at the last pose. Samples with a value
-    that is not finite are left out (``nonfinite_samples``)."""
+    that is not finite are left out (``nonfinite_samples``); a pose whose orientation is not finite
+    keeps its position, its orientation written as all zero (none: the analyzer counts it)."""
     items: list[tuple[int, int, Any]] = [(t0, 0, Transition(t0, b)) for t0, b in run.transitions]
     quat = run.quat if run.quat is not None else np.tile([0.0, 0.0, 0.0, 1.0], (run.t.size, 1))
+    quat = np.where(np.isfinite(quat).all(1, keepdims=True), quat, 0.0)
     ok, ok_w = _finite_rows(run)
     for t, p, q, good in zip(run.t.tolist(), run.xyz.tolist(), quat.tolist(), ok.tolist(), strict=True):
         if good:

@@ -251,12 +251,16 @@ def replay(a: argparse.Namespace) -> int:
         names = ", ".join(f"{r} ({n})" for r, n in sorted(lost.items(), key=lambda x: (-x[1], x[0]))[:20])
         more = f" and {len(lost) - 20} more" if len(lost) > 20 else ""
         unserved = f"; no analyzer serves {', '.join(rep.unserved[:10])}" if rep.unserved else ""
+        when = f"when interrupted, {rep.drain_s:.1f} s into the wait" if stop.is_set() else f"after {a.drain:g} s"
         print(
             f"pagstream: error: {sum(lost.values())} of {sum(sent.values())} messages not confirmed by the "
-            f"analyzers after {a.drain:g} s, robots (unconfirmed messages): {names}{more}{unserved}",
+            f"analyzers {when}, robots (unconfirmed messages): {names}{more}{unserved}",
             file=sys.stderr,
         )
         return UNCONFIRMED_EXIT
+    if not rep.complete:
+        print(f"pagstream: replay interrupted before the end: {sum(sent.values())} messages sent", file=sys.stderr)
+        return 130
     return 0
 
 
@@ -272,7 +276,8 @@ def _replay_parser(sub, name: str, summary: str) -> None:
         "serve each robot confirm every message (--drain). With --expect 0 (the default) it only waits for "
         "one subscriber per key and confirms nothing: messages still in flight when it exits can be lost "
         "unseen. Exit codes: 0 done (every message confirmed, with --expect); 2 error (e.g. the analyzers "
-        "never came); 3 some messages not confirmed (the robots are named on stderr).",
+        "never came); 3 some messages not confirmed (the robots are named on stderr); 130 interrupted "
+        "(SIGINT or SIGTERM) before the last message.",
         epilog="Example: pagstream replay recordings/*.mcap --rate 0 --expect 1 --connect tcp/127.0.0.1:7447",
     )
     options.recordings(p)

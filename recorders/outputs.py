@@ -84,8 +84,8 @@ def check_file(path: str | os.PathLike) -> Path:
     """Fail now, before any work, when the file ``path`` could not be written: its folder is created
     and must take new files; ``path`` must not be a folder. Nothing is left behind."""
     p = Path(path)
-    if p.is_dir():
-        raise OutputError(f"{p}: cannot write: it is a folder (give a file name)")
+    if p.is_dir() or os.fspath(path).endswith(("/", os.sep)):
+        raise OutputError(f"{os.fspath(path)}: cannot write: it is a folder (give a file name)")
     problem = _folder_problem(p.parent)
     if problem:
         raise OutputError(f"{p}: cannot write: {problem}")

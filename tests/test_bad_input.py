@@ -329,13 +329,14 @@ def test_a_hiro_folder_with_no_usable_row_is_one_error_and_the_others_import(hir
         (["analyze", "--mcap", REC, "--shard", "5/2"], ["--shard", "5/2"]),
         (["train", REC, "--task", "outcome", "-o", "{tmp}/afile/m.pagmodel"], ["{tmp}/afile/m.pagmodel"]),
         (["evaluate", REC, "--online", "--cv", "5"], ["--cv", "2 distinct runs"]),
+        (["train", REC, "--task", "outcome", "-o", "{tmp}/newdir/"], ["{tmp}/newdir/", "it is a folder"]),
     ],
-    ids=["recover-missing", "shard-5-of-2", "train-unwritable", "cv-more-folds-than-runs"],
+    ids=["recover-missing", "shard-5-of-2", "train-unwritable", "cv-more-folds-than-runs", "train-to-a-folder-name"],
 )
 def test_missing_input_and_bad_values_are_one_line(tmp_path, args, needles):
     (tmp_path / "afile").write_text("")
     one_error(pag(*[str(a).format(tmp=tmp_path) for a in args]), *[n.format(tmp=tmp_path) for n in needles])
-    assert not (tmp_path / "x.mcap").exists()
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "newdir").exists()
 
 
 # -- 5. hostile messages inside a recording --------------------------------------------------------------

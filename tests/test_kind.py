@@ -532,3 +532,21 @@ def test_one_row_path_walks_all_axes_in_one_table_with_the_same_bits_and_refuses
     nodes[nodes[:, 1] >= 0, 1] = 10**9  # a child outside the table
     with pytest.raises(ValueError, match="inconsistent"):
         model._axis_proba_row(Xt[0])
+
+
+def test_a_recorded_pose_with_a_nan_orientation_keeps_its_position(tmp_path):
+    """JSON has no NaN: the recording writes that orientation as all zero (none), and the pose stays."""
+    from dataclasses import replace
+
+    from pagstream.recorders.mcap_io import write_run
+    from pagstream.recorders.sources import read_run
+
+    from .conftest import REAL_SUCCESS
+
+    run = read_run(REAL_SUCCESS)
+    quat = run.quat.copy()
+    quat[10:21, 0] = np.nan
+    write_run(replace(run, quat=quat), tmp_path / "q.mcap")
+    back = read_run(tmp_path / "q.mcap")
+    assert back.t.size == run.t.size and np.array_equal(back.xyz, run.xyz)
+    assert (back.quat[10:21] == 0).all() and np.array_equal(back.quat[21:], run.quat[21:])
