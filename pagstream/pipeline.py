@@ -136,6 +136,7 @@ class RobotPipeline:
         self._sym_t: int | None = None  # the run's latest symbol time (ns), for the pause rule
         self._ann: Annotation | None = None  # the latest annotation, for the pause rule's
         self.watched: list[int] = []  # samples queued for the pause rule (``defer``), for the caller to note
+        self._unannotated = False  # symbols wait in ``_deferred`` (``defer``): the classifier has not seen them
 
     @property
     def run_open(self) -> bool:
@@ -355,7 +356,7 @@ class RobotPipeline:
 
     def _pause(self, t: int, xyz, sample: int) -> list[Event]:
         """One pose that completed no symbol: the pause rule's event there, if it is in a pause."""
-        if self.defer:  # the classifier has not seen the deferred symbols yet: the shortest pause
+        if self._unannotated:  # the classifier has not seen the deferred symbols yet: the shortest pause
             paused = self._sym_t is not None and t - self._sym_t >= self._wait
         else:
             paused = t >= self.classifier.watch_from
@@ -411,6 +412,7 @@ class RobotPipeline:
         samples = g.sample.tolist()
         if self.defer:  # the encoder's arrays are views of a block it reuses: copies
             self._deferred.append((Grammar(g.symbol.copy(), g.sample.copy(), g.time.copy()), pos))
+            self._unannotated = True
         anns = self._annotate(g, pos, samples) if self.classifier is not None and not self.defer else None
         if anns:
             self._ann = anns[-1]
@@ -432,6 +434,7 @@ class RobotPipeline:
         out: list[Event] = []
         deferred, self._deferred = self._deferred, []
         self.watched.clear()
+        self._unannotated = False
         for g, pos in deferred:
             if g is None:  # a pose the pause rule watches (``_watched``)
                 out += self._at_pose(*pos)
