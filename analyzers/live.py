@@ -35,7 +35,7 @@ from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
 from pagstream.errors import DecodeError, InputError, UsageError
 from pagstream.kind import KindTracker
 from pagstream.kind import feature_names as kind_feature_names
-from pagstream.pipeline import Event, Fault, RobotPipeline
+from pagstream.pipeline import KEPT_FAULTS, Event, Fault, RobotPipeline
 
 __all__ = ["Analyzer", "mcap_inputs", "shard_of", "shard_filter", "serve"]
 
@@ -516,12 +516,11 @@ class Analyzer:
             elif kind is rec.Annotation:
                 self._annotation(robot, sample, r, log_time)
             elif kind is Fault:
-                if r.kind == "orientation":  # kept poses, counted per robot (stats): said once per robot
-                    if (robot, "orientation") not in self._warned:
-                        self._warned.add((robot, "orientation"))
-                        log.warning("robot %s: %d pose(s) of a run with %s", robot, r.count, r.detail)
-                elif r.kind != "jump":  # bridged jumps are counted per robot (stats), not refused input
+                if r.kind not in KEPT_FAULTS:
                     self.fault(robot, r.kind, r.detail, r.count)
+                elif r.kind == "orientation" and (robot, "orientation") not in self._warned:  # kept: in stats
+                    self._warned.add((robot, "orientation"))
+                    log.warning("robot %s: %d pose(s) of a run with %s", robot, r.count, r.detail)
             elif kind is rec.Transition:
                 self._check_behavior(robot, r.behavior)
                 if self._fit is not None and robot not in self._fitted:

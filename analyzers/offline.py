@@ -44,7 +44,8 @@ class AnalyzedRun:
 
     @property
     def stats(self) -> dict[str, int]:
-        """Poses given and accepted, the count of each kind refused, and the jumps bridged."""
+        """Poses given and accepted, the count of each kind refused, the jumps bridged and the poses
+        kept without a usable orientation (``KEPT_FAULTS``)."""
         faults = {("jumps" if k == "jump" else k): v for k, v in self.result.faults.items()}
         return {"samples": int(self.run.t.size), "accepted": int(self.result.sample.size), "jumps": 0, **faults}
 

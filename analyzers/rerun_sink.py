@@ -24,7 +24,7 @@ from pagstream.codemap import behavior_colors, behavior_palette, codemap_image, 
 from pagstream.dcc import dcc_names, p_from_size
 from pagstream.encoders import Grammar
 from pagstream.errors import OutputError, UsageError
-from pagstream.pipeline import RunResult
+from pagstream.pipeline import KEPT_FAULTS, RunResult
 from pagstream.run import Run, behavior_at
 
 __all__ = [
@@ -256,7 +256,10 @@ class RerunSink:
                 "base": str(base),
                 "symbols": str(result.grammar.symbol.size),
                 "jumps bridged (a change of reference, not motion)": str(result.faults.get("jump", "")),
-                "refused poses": ", ".join(f"{v} {k}" for k, v in sorted(result.faults.items()) if k != "jump"),
+                "poses without a usable orientation (kept)": str(result.faults.get("orientation", "")),
+                "refused poses": ", ".join(
+                    f"{v} {k}" for k, v in sorted(result.faults.items()) if k not in KEPT_FAULTS
+                ),
             }
             doc = "\n".join(f"- **{k}**: {v}" for k, v in facts.items() if v)
             self.rec.log(f"{root}/info", rr.TextDocument(doc, media_type="text/markdown"), static=True)

@@ -37,9 +37,21 @@ if TYPE_CHECKING:  # the classifier brings scikit-learn; a pipeline without one 
     from .classifiers import RollingClassifier
     from .kind import KindTracker
 
-__all__ = ["Fault", "Event", "RobotPipeline", "RunResult", "collect", "analyze_run", "FAULT_KINDS", "MAX_COORDINATE"]
+__all__ = [
+    "Fault",
+    "Event",
+    "RobotPipeline",
+    "RunResult",
+    "collect",
+    "analyze_run",
+    "FAULT_KINDS",
+    "KEPT_FAULTS",
+    "MAX_COORDINATE",
+]
 
 FAULT_KINDS = ("nonfinite", "out_of_range", "duplicate", "backwards", "future", "jump", "orientation")
+KEPT_FAULTS = ("jump", "orientation")
+"""The ``FAULT_KINDS`` that count poses kept (bridged, or without a usable orientation), not refused."""
 MAX_COORDINATE = DEFAULT_MAX_COORDINATE
 """Workspace bound, metres (the encoder's): a coordinate beyond it is refused (``out_of_range``)."""
 _ROW = struct.Struct("<q7d")  # a pose as the kind tracker queues it: t ns, x y z m, quaternion x y z w
