@@ -64,6 +64,16 @@ _SEQ = struct.Struct("<qQQ")  # replay's attachment: send time ns, sequence numb
 _COUNTERS = ("runs", "poses", "symbols", "jumps", "orientations_held")
 
 
+def _known_behaviors(models: dict | None) -> set[str] | None:
+    """The behaviors a behavior model was trained on (its task's, with or without a tracker state:
+    one that never moves gives no symbol), None without a tracker."""
+    behavior = (models or {}).get("behavior")
+    if behavior is None or not behavior.tracker:
+        return None
+    task = behavior.robot_task
+    return set(behavior.tracker.states_) | set(task.behaviors if task is not None else ())
+
+
 class Analyzer:
     """Dispatches incoming messages to per-robot pipelines and their events to the sinks.
 
@@ -146,8 +156,7 @@ class Analyzer:
         self._ledger: dict[str, tuple[int, int, int, int, float]] = {}
         self._last_tick = self._last_sweep = -math.inf
         self._names = dcc_names(p_from_size(base))
-        behavior = (models or {}).get("behavior")
-        self._known = set(behavior.tracker.states_) if behavior is not None and behavior.tracker else None
+        self._known = _known_behaviors(models)
         self._unknown: set[tuple[str, str]] = set()  # (robot, behavior) already warned about (bounded below)
         self.resumed: set[str] = set()
         self._defer = defer_annotations and bool(models)

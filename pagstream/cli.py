@@ -103,8 +103,9 @@ def entry() -> None:
         os.dup2(os.open(os.devnull, os.O_WRONLY), out)  # so the flush at exit has nowhere to fail
     except OSError as err:  # a full disk: what was printed is not all there
         os.dup2(os.open(os.devnull, os.O_WRONLY), out)
-        print(f"pagstream: error: stdout: {err.strerror or err}", file=sys.stderr)
-        code = code or 2
+        if not code:  # else main has said why already
+            print(f"pagstream: error: stdout: {err.strerror or err}", file=sys.stderr)
+            code = 2
     sys.exit(code)
 
 
