@@ -11,7 +11,6 @@ import json
 import logging
 import signal
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,12 +24,48 @@ __all__ = ["register", "stop_event"]
 log = logging.getLogger("pagstream")
 
 
-def stop_event() -> threading.Event:
-    """An Event set by SIGINT/SIGTERM, so long-running commands finish their files cleanly."""
-    ev = threading.Event()
+class StopSignal:
+    """Set by SIGINT/SIGTERM, so long-running commands finish their files cleanly; ``is_set`` and
+    ``wait`` as ``threading.Event``'s. The first signal sets it and gives both signals their default
+    action back: a second one ends the process at once, even while a finish is stuck.
+
+    The handler only stores a flag. A handler runs in the main thread between two bytecodes,
+    possibly while that thread holds an Event's internal lock inside ``Event.wait``: ``Event.set``
+    there waited for that lock forever (an analyzer that never ended after SIGINT)."""
+
+    POLL_S = 0.01  # how late ``wait`` may notice a signal (s)
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Whether it is set, waiting up to ``timeout`` seconds (None: until it is)."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while not self._set:
+            left = self.POLL_S if end is None else min(self.POLL_S, end - time.monotonic())
+            if left <= 0:
+                break
+            time.sleep(left)
+        return self._set
+
+    def _on_signal(self, signum: int, frame) -> None:
+        self._set = True
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_DFL)
+
+
+def stop_event() -> StopSignal:
+    """A ``StopSignal`` with the SIGINT and SIGTERM handlers installed (from the main thread)."""
+    stop = StopSignal()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: ev.set())
-    return ev
+        signal.signal(sig, stop._on_signal)
+    return stop
 
 
 def output_folder(path: str) -> Path:

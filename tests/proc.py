@@ -6,6 +6,7 @@ import contextlib
 import io
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -18,9 +19,13 @@ from .conftest import ROOT
 
 
 def start(*args: str) -> subprocess.Popen:
+    """A pagstream command as a process of its own; Python's fault handler is on in it, so a process
+    that ``finish`` finds hung prints every thread's stack before it is killed."""
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
     return subprocess.Popen(
-        [sys.executable, "-m", "pagstream", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+        [sys.executable, "-m", "pagstream", *args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
 
 
 def wait_line(proc: subprocess.Popen, needle: str, timeout: float = 30.0) -> None:
@@ -41,9 +46,13 @@ def finish(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 60
         proc.send_signal(sig)
     try:
         out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:  # hung: SIGABRT has the fault handler print where, then it ends
+        proc.send_signal(signal.SIGABRT)
+        try:
+            out, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate(timeout=10)
     return proc.returncode, out, err
 
 

@@ -1,0 +1,65 @@
+"""SIGINT/SIGTERM as the long-running commands take them (``stop_event``): the first always stops
+the wait it lands in, a second ends the process at once."""
+
+import select
+import signal
+import subprocess
+import sys
+import time
+
+from .conftest import ROOT
+
+WAITS = """
+import sys, time
+from pagstream.recorders.commands import stop_event
+for i in range(int(sys.argv[1])):
+    stop = stop_event()
+    print(i, flush=True)
+    while not stop.wait(0.0002):
+        pass
+print("done", flush=True)
+if sys.argv[2] == "stuck":
+    time.sleep(60)  # a finish that never ends
+"""
+
+
+def child(rounds: int, then: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", WAITS, str(rounds), then], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+
+
+def read_line(proc: subprocess.Popen, timeout: float = 5.0) -> str:
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    return proc.stdout.readline().strip() if ready else ""
+
+
+def test_a_signal_landing_anywhere_in_a_wait_stops_it():
+    """500 signals, each at another moment of a tight ``wait`` loop: every one is noticed. A handler
+    that set a ``threading.Event`` hung about once in 200 (it waited for the lock the interrupted
+    ``Event.wait`` held)."""
+    proc = child(500, "exit")
+    try:
+        for i in range(500):
+            assert read_line(proc) == str(i), f"signal {i - 1} was never noticed"
+            time.sleep(0.0003 * (i % 5))
+            proc.send_signal(signal.SIGINT)
+        assert read_line(proc) == "done"
+        assert proc.wait(10) == 0
+    finally:
+        proc.kill()
+        proc.wait(10)
+
+
+def test_a_second_signal_ends_a_stuck_finish_at_once():
+    proc = child(1, "stuck")
+    try:
+        assert read_line(proc) == "0"
+        proc.send_signal(signal.SIGTERM)
+        assert read_line(proc) == "done"  # the first: the command finishes (here, forever)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == -signal.SIGINT and time.monotonic() - t0 < 5
+    finally:
+        proc.kill()
+        proc.wait(10)
