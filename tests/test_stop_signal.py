@@ -1,13 +1,20 @@
 """SIGINT/SIGTERM as the long-running commands take them (``stop_event``): the first always stops
 the wait it lands in, a second ends the process at once."""
 
+import re
 import select
 import signal
 import subprocess
 import sys
 import time
 
-from .conftest import ROOT
+import zenoh
+
+from pagstream.analyzers.processes import free_port
+from pagstream.recorders.zenoh_io import zenoh_config
+
+from .conftest import RECORDINGS, ROOT
+from .proc import finish, last_json, start, topic_counts, wait_line
 
 WAITS = """
 import sys, time
@@ -63,3 +70,35 @@ def test_a_second_signal_ends_a_stuck_finish_at_once():
     finally:
         proc.kill()
         proc.wait(10)
+
+
+def test_a_replay_stopped_by_sigint_says_what_it_sent_and_exits_130():
+    one = RECORDINGS / "20121127-HIROSA-S-02.mcap"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    got: list[int] = []
+    with zenoh.open(zenoh_config(listen=[ep])) as s:
+        sub = s.declare_subscriber("pag/**", lambda _: got.append(1))
+        rep = start("replay", str(one), "--rate", "1", "--expect", "0", "--connect", ep)
+        deadline = time.monotonic() + 30
+        while len(got) < 50 and time.monotonic() < deadline and rep.poll() is None:
+            time.sleep(0.05)
+        code, out, err = finish(rep)
+        sub.undeclare()
+    assert len(got) >= 50, err
+    assert code == 130, err
+    sent = int(re.search(r"replay interrupted before the end: (\d+) messages sent", err).group(1))
+    assert "(stopped before the end)" in out and f"sent {sent} messages" in out
+    total = sum(topic_counts(one).values())
+    assert len(got) <= sent < total
+
+
+def test_analyze_mcap_stopped_by_sigint_prints_the_stats_of_what_it_read_and_exits_130():
+    an = start("analyze", "--mcap", *map(str, sorted(RECORDINGS.glob("*.mcap"))))
+    try:
+        wait_line(an, "appeared")
+    finally:
+        code, out, err = finish(an)
+    assert code == 130, err
+    assert "analyze --mcap interrupted: the stats cover the messages read until then" in err
+    totals = last_json(out)["stats"]["totals"]
+    assert 0 < totals["poses"]
