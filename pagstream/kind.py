@@ -35,6 +35,7 @@ from sklearn.ensemble import RandomForestClassifier
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from .encoders import DEFAULT_MAX_JUMP, DEFAULT_MAX_SPEED
+from .records import POSE_ROW
 
 __all__ = [
     "CHANNELS",
@@ -936,9 +937,6 @@ def run_features(
     )  # fmt: skip
 
 
-_POSE_ROW = struct.Struct("<q7d")
-"""One queued pose of ``KindTracker``: time (int ns), x y z (m), quaternion x y z w; the layout of
-``KindFeatures.push_block``'s rows (64 bytes)."""
 _WRENCH_ROW = struct.Struct("<6d")
 MAX_WRENCH_QUEUED = 256
 """Wrench samples a tracker holds before it integrates them (they are needed only at an evaluation)."""
@@ -981,7 +979,7 @@ class KindTracker:
 
     def _reset(self) -> None:
         self._feats = self.settings.features()
-        self._queue = bytearray()  # poses not integrated yet (_POSE_ROW each), from run sample _feats.n on
+        self._queue = bytearray()  # poses not integrated yet (POSE_ROW each), from run sample _feats.n on
         self._wrenches = bytearray()  # wrench samples not integrated yet (_WRENCH_ROW each)
         self._first: str | None = None
         self._touched = False
@@ -1002,12 +1000,12 @@ class KindTracker:
         """Queue one accepted pose (int ns, m, quaternion x y z w) as one packed row: the pipeline's
         per-pose path; the same as ``push([t], [xyz], [quat])``."""
         try:
-            self._queue += _POSE_ROW.pack(t, *xyz, *quat)
+            self._queue += POSE_ROW.pack(t, *xyz, *quat)
         except (struct.error, TypeError):  # not plain numbers: the array path converts or refuses them
             self.push([t], [xyz], [quat])
 
     def push_rows(self, rows: bytes | bytearray) -> None:
-        """Queue accepted poses already packed as ``_POSE_ROW`` rows (t ns, x y z m, quaternion x y
+        """Queue accepted poses already packed as ``POSE_ROW`` rows (t ns, x y z m, quaternion x y
         z w each): the pipeline's path for a burst of poses; the same as ``push`` of their values."""
         self._queue += rows
 
@@ -1031,7 +1029,7 @@ class KindTracker:
 
     def _integrate(self, upto: int | None) -> None:
         """Integrate queued poses with run sample index <= ``upto`` (all when None)."""
-        size = _POSE_ROW.size
+        size = POSE_ROW.size
         have = len(self._queue) // size
         k = have if upto is None else min(upto + 1 - self._feats.n, have)
         if k <= 0:
@@ -1080,7 +1078,7 @@ class KindTracker:
 
     def _time_at(self, sample: int) -> int:
         """Time (ns) of the run's pose ``sample`` (integrated or queued)."""
-        at = (sample - self._feats.n) * _POSE_ROW.size
+        at = (sample - self._feats.n) * POSE_ROW.size
         if 0 <= at < len(self._queue):
             return int.from_bytes(self._queue[at : at + 8], "little", signed=True)
         return self._feats.t_last

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from .encoders import DEFAULT_MAX_COORDINATE, DEFAULT_MAX_SPEED, DEFAULT_STEP, Grammar, make_encoder
-from .records import Annotation, Outcome, Pose, PoseBatch, Symbol, Transition, Wrench
+from .records import POSE_ROW, Annotation, Outcome, Pose, PoseBatch, Symbol, Transition, Wrench
 from .run import Run
 
 if TYPE_CHECKING:  # the classifier brings scikit-learn; a pipeline without one does not need it
@@ -54,7 +54,6 @@ KEPT_FAULTS = ("jump", "orientation")
 """The ``FAULT_KINDS`` that count poses kept (bridged, or without a usable orientation), not refused."""
 MAX_COORDINATE = DEFAULT_MAX_COORDINATE
 """Workspace bound, metres (the encoder's): a coordinate beyond it is refused (``out_of_range``)."""
-_ROW = struct.Struct("<q7d")  # a pose as the kind tracker queues it: t ns, x y z m, quaternion x y z w
 
 
 class Fault(NamedTuple):
@@ -251,7 +250,7 @@ class RobotPipeline:
         self.poses += n
         out = [Event(first + k, p) for k, p in enumerate(poses)]
         try:  # one packed row per pose, as the kind queues them: the encoder reads column views
-            rows = bytearray(b"".join([_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses]))
+            rows = bytearray(b"".join([POSE_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses]))
         except (struct.error, TypeError):  # not plain numbers: numpy converts (or refuses) them
             t = np.array([p.t_ns for p in poses], np.int64)
             quat = [p.quat for p in poses] if self.kind is not None else None

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 import textwrap
 from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar
@@ -283,6 +284,10 @@ _DECODE_WRENCH = msgspec.json.Decoder(_WrenchMsg).decode
 _DECODE_BATCH = msgspec.json.Decoder(_BatchMsg).decode
 _WIRE_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
 _MAX_SEC = 9_000_000_000  # the typed path's bound; later seconds take the full check (int64 ns)
+
+POSE_ROW = struct.Struct("<q7d")
+"""A pose packed as one row (64 bytes): t (int ns), x y z (m), quaternion x y z w; the pipeline hands
+the kind tracker its bursts so, and ``KindFeatures.push_block`` reads these rows."""
 
 
 # -- records -----------------------------------------------------------------------------------

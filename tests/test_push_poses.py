@@ -10,8 +10,8 @@ import pytest
 from pagstream import records as rec
 from pagstream.analyzers.model_files import load_models
 from pagstream.classifiers import RollingClassifier
-from pagstream.kind import _POSE_ROW, KindTracker
-from pagstream.pipeline import _ROW, Fault, RobotPipeline
+from pagstream.kind import KindTracker
+from pagstream.pipeline import Fault, RobotPipeline
 from pagstream.recorders.sources import read_run
 
 from .conftest import RECORDINGS
@@ -71,7 +71,3 @@ def test_bursts_of_poses_give_the_events_of_one_pose_at_a_time(models, clock):
     rng = np.random.default_rng(7)
     for sizes in ([1] * len(poses), [2] * len(poses), [13] * len(poses), rng.integers(1, 40, len(poses)).tolist()):
         assert _events(models, poses, sizes, received_ns) == (one, stats)
-
-
-def test_the_pipeline_packs_poses_as_the_kind_tracker_queues_them():
-    assert _ROW.format == _POSE_ROW.format
