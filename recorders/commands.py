@@ -286,7 +286,10 @@ def replay(a: argparse.Namespace) -> int:
         names = ", ".join(f"{r} ({n})" for r, n in sorted(lost.items(), key=lambda x: (-x[1], x[0]))[:20])
         more = f" and {len(lost) - 20} more" if len(lost) > 20 else ""
         unserved = f"; no analyzer serves {', '.join(rep.unserved[:10])}" if rep.unserved else ""
-        when = f"when interrupted, {rep.drain_s:.1f} s into the wait" if stop.is_set() else f"after {a.drain:g} s"
+        if not rep.complete:
+            when = f"within {rep.drain_s:.1f} s of the interruption"
+        else:
+            when = f"when interrupted, {rep.drain_s:.1f} s into the wait" if stop.is_set() else f"after {a.drain:g} s"
         print(
             f"pagstream: error: {sum(lost.values())} of {sum(sent.values())} messages not confirmed by the "
             f"analyzers {when}, robots (unconfirmed messages): {names}{more}{unserved}",

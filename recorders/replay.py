@@ -151,6 +151,10 @@ def replay_schedule(
     return schedule
 
 
+INTERRUPTED_DRAIN_S = 2.0
+"""How long (s) a replay stopped while sending still waits for the confirmations of what it sent."""
+
+
 @dataclass
 class ReplayReport:
     """What ``replay`` did: messages sent per key and, when analyzers were expected, how many of
@@ -445,6 +449,8 @@ def replay(
             time.sleep(0.3)  # let the last samples leave before the publishers go (not a confirmation)
             return report
         total = sum(sent.values())
+        if not complete:  # what was sent is still confirmed, briefly (a second signal ends it at once)
+            drain, stop = min(drain, INTERRUPTED_DRAIN_S), None
         say(f"sent {total} messages in {time.monotonic() - start:.2f} s; waiting up to {drain:g} s for confirmations")
         t_drain = time.monotonic()
         report.confirmed, report.analyzers, report.unserved = _drain(

@@ -102,3 +102,22 @@ def test_analyze_mcap_stopped_by_sigint_prints_the_stats_of_what_it_read_and_exi
     assert "analyze --mcap interrupted: the stats cover the messages read until then" in err
     totals = last_json(out)["stats"]["totals"]
     assert 0 < totals["poses"]
+
+
+def test_a_replay_stopped_while_sending_still_has_what_it_sent_confirmed():
+    one = RECORDINGS / "20121127-HIROSA-S-02.mcap"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    an = start("analyze", "--listen", ep)
+    try:
+        wait_line(an, "analyzing")
+        rep = start("replay", str(one), "--rate", "1", "--expect", "1", "--connect", ep)
+        try:
+            wait_line(rep, "sending")
+            time.sleep(1.0)
+        finally:
+            code, out, err = finish(rep)
+    finally:
+        finish(an)
+    assert code == 130, err
+    said = re.search(r"sent (\d+) messages for 1 robots \(stopped before the end\); (\d+) confirmed", out)
+    assert said and 0 < int(said[1]) == int(said[2]), out
