@@ -260,28 +260,11 @@ def replay(a: argparse.Namespace) -> int:
             expect=a.expect,
             drain=a.drain,
         )
-    sent = rep.sent
-    robots = sorted({k.split("/")[1] for k in sent})
-    lost = rep.unconfirmed_robots()
     if a.json:
         print(json.dumps(rep.to_json()))
     else:
-        what = "" if rep.complete else " (stopped before the end)"
-        if rep.confirmed is None:
-            print(
-                f"sent {sum(sent.values())} messages for {len(robots)} robots ({', '.join(robots)}){what}; "
-                "delivery not confirmed (--expect 0)"
-            )
-            for k in sorted(sent):
-                print(f"  {k}: {sent[k]}")
-        else:
-            ok = sum(rep.confirmed.values())
-            print(
-                f"sent {sum(sent.values())} messages for {len(robots)} robots{what}; {ok} confirmed by "
-                f"{len(rep.analyzers)} analyzer(s) in {rep.drain_s:.1f} s"
-            )
-            for k in sorted(sent):
-                print(f"  {k}: sent {sent[k]}, confirmed {rep.confirmed.get(k, 0)}")
+        _print_replay(rep)
+    lost = rep.unconfirmed_robots()
     if lost:
         names = ", ".join(f"{r} ({n})" for r, n in sorted(lost.items(), key=lambda x: (-x[1], x[0]))[:20])
         more = f" and {len(lost) - 20} more" if len(lost) > 20 else ""
@@ -291,15 +274,37 @@ def replay(a: argparse.Namespace) -> int:
         else:
             when = f"when interrupted, {rep.drain_s:.1f} s into the wait" if stop.is_set() else f"after {a.drain:g} s"
         print(
-            f"pagstream: error: {sum(lost.values())} of {sum(sent.values())} messages not confirmed by the "
+            f"pagstream: error: {sum(lost.values())} of {sum(rep.sent.values())} messages not confirmed by the "
             f"analyzers {when}, robots (unconfirmed messages): {names}{more}{unserved}",
             file=sys.stderr,
         )
         return UNCONFIRMED_EXIT
     if not rep.complete:
-        print(f"pagstream: replay interrupted before the end: {sum(sent.values())} messages sent", file=sys.stderr)
+        print(f"pagstream: replay interrupted before the end: {sum(rep.sent.values())} messages sent", file=sys.stderr)
         return 130
     return 0
+
+
+def _print_replay(rep) -> None:
+    """Replay's report as text on stdout: what was sent per key and, with ``--expect``, confirmed."""
+    sent = rep.sent
+    robots = sorted({k.split("/")[1] for k in sent})
+    what = "" if rep.complete else " (stopped before the end)"
+    if rep.confirmed is None:
+        print(
+            f"sent {sum(sent.values())} messages for {len(robots)} robots ({', '.join(robots)}){what}; "
+            "delivery not confirmed (--expect 0)"
+        )
+        for k in sorted(sent):
+            print(f"  {k}: {sent[k]}")
+        return
+    ok = sum(rep.confirmed.values())
+    print(
+        f"sent {sum(sent.values())} messages for {len(robots)} robots{what}; {ok} confirmed by "
+        f"{len(rep.analyzers)} analyzer(s) in {rep.drain_s:.1f} s"
+    )
+    for k in sorted(sent):
+        print(f"  {k}: sent {sent[k]}, confirmed {rep.confirmed.get(k, 0)}")
 
 
 def _replay_parser(sub, name: str, summary: str) -> None:
