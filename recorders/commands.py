@@ -150,6 +150,7 @@ def import_ros(a: argparse.Namespace) -> int:
 
 def _write_imported(run, dest: Path, bag: str, inputs: dict, written: dict, *, force: bool) -> None:
     from .mcap_io import write_run
+    from .outputs import check_not_special
 
     key = dest.resolve()
     if key in inputs:
@@ -159,6 +160,7 @@ def _write_imported(run, dest: Path, bag: str, inputs: dict, written: dict, *, f
             f"{dest}: {written[key]} was just imported to this file and {bag} has the same name; "
             "import them into different -o folders"
         )
+    check_not_special(dest)
     try:
         f = open(dest, "wb" if force else "xb")  # "xb": never replaces a file, even one made meanwhile
     except FileExistsError:

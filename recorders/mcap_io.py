@@ -47,7 +47,7 @@ from pagstream import records
 from pagstream.errors import DecodeError, InputError, OutputError
 from pagstream.run import Run, run_records, runs_from_records
 
-from .outputs import output_error, partial_name, why
+from .outputs import check_not_special, output_error, partial_name, why
 
 __all__ = [
     "schema_for",
@@ -165,6 +165,8 @@ class McapRecordWriter:
     ):
         self._own = not hasattr(target, "write")
         self.path = os.fspath(target) if self._own else getattr(target, "name", "<stream>")
+        if self._own:
+            check_not_special(self.path)
         self._replace = replace and self._own
         self._file = self.path if not self._replace else os.fspath(partial_name(self.path))
         self._chunk_size = chunk_size

@@ -7,13 +7,14 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 from pagstream.errors import OutputError
 
-__all__ = ["why", "output_error", "check_file", "check_folder", "partial_name", "replacing"]
+__all__ = ["why", "output_error", "check_file", "check_folder", "check_not_special", "partial_name", "replacing"]
 
 _WHY = {
     errno.ENOSPC: "no space left on the device (disk full)",
@@ -80,12 +81,26 @@ def check_folder(path: str | os.PathLike) -> Path:
     return out
 
 
+def check_not_special(path: str | os.PathLike) -> None:
+    """OutputError naming ``path`` when it exists and is not a regular file (a device such as
+    /dev/null or /dev/full, a FIFO, a socket): written in place it blocks or fails, replaced or
+    removed on a failure it is gone (as root, the system's own /dev entries). A symbolic link is
+    judged by what it points to."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise OutputError(f"{os.fspath(path)}: cannot write: not a regular file (a device, FIFO or socket)")
+
+
 def check_file(path: str | os.PathLike) -> Path:
     """Fail now, before any work, when the file ``path`` could not be written: its folder is created
     and must take new files; ``path`` must not be a folder. Nothing is left behind."""
     p = Path(path)
     if p.is_dir() or os.fspath(path).endswith(("/", os.sep)):
         raise OutputError(f"{os.fspath(path)}: cannot write: it is a folder (give a file name)")
+    check_not_special(p)
     problem = _folder_problem(p.parent)
     if problem:
         raise OutputError(f"{p}: cannot write: {problem}")
@@ -106,6 +121,7 @@ def replacing(path: str | os.PathLike) -> Iterator[Path]:
     replaces ``path`` at once (a reader never sees half a file, an old file is kept until then).
     On any error the temporary file is removed; an OSError becomes an OutputError naming ``path``."""
     final = Path(path)
+    check_not_special(final)
     tmp = partial_name(final)
     try:
         final.parent.mkdir(parents=True, exist_ok=True)

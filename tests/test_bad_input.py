@@ -129,6 +129,26 @@ def test_record_to_an_unwritable_path_is_one_line_at_once(tmp_path, kind):
         assert "recording" not in p.stderr  # refused before listening
 
 
+@pytest.mark.parametrize("command", sorted(set(OUTPUTS) - {"import", "evaluate-plots"}) + ["record"])
+def test_an_output_that_is_a_device_or_fifo_is_refused_and_left_as_it_is(tmp_path, command):
+    """``-o /dev/null`` or a FIFO: a file written under a hidden name would replace it, a failed
+    write would remove it (as root: the system's own /dev entry)."""
+    import os
+    import stat
+
+    fifo = tmp_path / "x.mcap"
+    os.mkfifo(fifo)
+    if command == "record":
+        args = ["record", "-o", fifo, "--listen", f"tcp/127.0.0.1:{free_port()}", "--duration", "1"]
+    else:
+        before, out_arg = OUTPUTS[command]
+        args = [*before, *(a.format(fifo) for a in out_arg)]
+    p = call(*map(str, args))
+    one_error((p.returncode, p.stdout, p.stderr), str(fifo), "not a regular file")
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    no_partial_files(tmp_path)
+
+
 # -- 2. a full disk -----------------------------------------------------------------------------------
 def _record_until_the_disk_is_full(out: Path, limit: int | None) -> tuple[int, str, str]:
     ep = f"tcp/127.0.0.1:{free_port()}"
