@@ -668,11 +668,11 @@ def _analyze_parser(sub, name: str, summary: str) -> None:
 
 
 def status(a: argparse.Namespace) -> int:
-    from pagstream.recorders.zenoh_io import open_session
+    from pagstream.recorders.zenoh_io import session_for
 
     from .group import fleet_status, format_status
 
-    with open_session(a) as session:
+    with session_for(a) as session:
         st = fleet_status(session, timeout=a.timeout)
     if a.group:
         st["groups"] = {k: v for k, v in st["groups"].items() if k == a.group}

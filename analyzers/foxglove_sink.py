@@ -21,6 +21,7 @@ client). Like the Rerun sink, a problem here is a warning, never a stop of the a
 from __future__ import annotations
 
 import logging
+import threading
 from collections import OrderedDict
 from typing import Any
 
@@ -33,6 +34,8 @@ log = logging.getLogger(__name__)
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 """Where ``--foxglove`` with no value serves: loopback, Foxglove's default port."""
 MAX_CHANNELS = 4096
+STOP_WAIT_S = 2.0
+"""How long (s) ``close`` waits for the SDK's server to stop."""
 
 
 def parse_address(spec: str) -> tuple[str, int]:
@@ -154,9 +157,20 @@ class FoxgloveSink:
             self._channels.pop(key).close()
         self._robots.pop(robot, None)
 
-    def close(self) -> None:
-        """Unadvertise every channel and stop the server (clients see it close)."""
+    def close(self, timeout: float = STOP_WAIT_S) -> None:
+        """Unadvertise every channel and stop the server (clients see it close). The SDK's stop
+        waits for every client's queue, for ever with a client that stopped reading: it is given
+        ``timeout`` seconds in a thread of its own, then the analyzer ends without it."""
         for ch in self._channels.values():
             ch.close()
         self._channels.clear()
-        self.server.stop()
+        stopper = threading.Thread(target=self.server.stop, name="pagstream-foxglove-stop", daemon=True)
+        stopper.start()
+        stopper.join(timeout)
+        if stopper.is_alive():
+            from pagstream.cli import abandon_thread
+
+            abandon_thread("the Foxglove server's stop")
+            log.warning(
+                "Foxglove server: not stopped after %g s (a client stopped reading); ending without it", timeout
+            )

@@ -32,7 +32,7 @@ from typing import Any
 from pagstream import records as rec
 from pagstream.dcc import dcc_names, p_from_size
 from pagstream.encoders import DEFAULT_MAX_SPEED, DEFAULT_STEP
-from pagstream.errors import DecodeError, InputError, UsageError
+from pagstream.errors import DecodeError, InputError, OutputError, UsageError
 from pagstream.kind import KindTracker
 from pagstream.kind import feature_names as kind_feature_names
 from pagstream.pipeline import KEPT_FAULTS, Event, Fault, RobotPipeline
@@ -808,6 +808,7 @@ class _Outputs:
     def __init__(self, a, session, classifier_behaviors: list[str]):
         self.session = session
         self.publishers = self.writer = self.sink = self.ros2 = self.foxglove = None
+        self.record_error: Exception | None = None  # why --record stopped, if it did
         if getattr(a, "foxglove", None):  # first: a port in use fails before any file is created
             from .foxglove_sink import FoxgloveSink
 
@@ -821,7 +822,6 @@ class _Outputs:
 
                 self.ros2 = Ros2Outputs(session, a.domain)
         if a.record:
-            from pagstream.errors import OutputError
             from pagstream.recorders.mcap_io import McapRecordWriter
 
             try:
@@ -850,9 +850,27 @@ class _Outputs:
     def keep(self, key: str, data: bytes, log_time: int) -> None:
         """A message (input or output) to ``--record`` and ``--foxglove``."""
         if self.writer is not None:
-            self.writer.write_key(key, data, log_time)
+            try:
+                self.writer.write_key(key, data, log_time)
+            except OutputError as err:
+                self._recording_failed(err)
         if self.foxglove is not None:
             self.foxglove.put(key, data, log_time)
+
+    def flush_recording(self) -> None:
+        """Close the recording's open chunk (twice a second, live)."""
+        if self.writer is not None:
+            try:
+                self.writer.flush()
+            except OutputError as err:
+                self._recording_failed(err)
+
+    def _recording_failed(self, err: OutputError) -> None:
+        """The ``--record`` file cannot be written (a full disk ...): said once, with what the file
+        keeps; the analysis and the other outputs go on, and the command ends with this error."""
+        self.writer = None
+        self.record_error = err
+        log.warning("%s; the analysis goes on without recording", err)
 
     def forget(self, robot: str) -> None:
         """A robot the analyzer dropped: its zenoh publishers are undeclared, its Foxglove channels
@@ -873,17 +891,20 @@ class _Outputs:
         if not ok and self.writer is not None:
             self.writer.abort()  # a live recording is finished all the same: it keeps what it has
             self.writer = None
-        for part in (self.writer, self.sink, self.ros2, self.foxglove, self.publishers):
+        if self.writer is not None:
+            try:
+                self.writer.close()
+            except OutputError as err:
+                self._recording_failed(err)
+        for part in (self.sink, self.ros2, self.foxglove, self.publishers):
             if part is not None:
                 part.close()
 
 
 def serve(a, models: dict | None, encoding) -> int:
     """``pagstream analyze``: live from zenoh, or from ``--mcap`` recordings; prints the counters."""
-    import json
-    import sys
-
     from pagstream.recorders.commands import stop_event
+    from pagstream.recorders.zenoh_io import close_session
 
     stop = stop_event()
     session = group = None
@@ -915,16 +936,25 @@ def serve(a, models: dict | None, encoding) -> int:
         ok = read_all = False
         try:
             if a.mcap:
-                read_all = _serve_mcap(a, an, stop)
+                read_all = ok = _serve_mcap(a, an, stop)  # interrupted: the --record copy is dropped
             else:
                 _serve_zenoh(a, session, an, out, stop, group)
-            ok = True
+                ok = True
         finally:
             an.close()
             out.close(ok)
     finally:
         if session is not None:
-            session.close()
+            close_session(session)
+    return _report(a, an, out, group, read_all)
+
+
+def _report(a, an: Analyzer, out: _Outputs, group, read_all: bool) -> int:
+    """The stats as JSON on stdout, then the exit: the error that stopped the run or the recording
+    (exit 2), an interrupted ``--mcap`` (130), rmw_zenoh's sequence gaps (3)."""
+    import json
+    import sys
+
     stats = an.stats(full=True if getattr(a, "stats_all", False) else None)
     if out.publishers is not None:
         stats["zenoh_outputs"] = {"sent": out.publishers.sent}
@@ -933,8 +963,12 @@ def serve(a, models: dict | None, encoding) -> int:
     print(json.dumps({"stats": stats}), file=sys.stdout)
     if an.error is not None:  # --strict: a robot's first run did not fit the models
         raise an.error
+    if out.record_error is not None:
+        raise out.record_error
     if a.mcap and not read_all:
-        print("pagstream: analyze --mcap interrupted: the stats cover the messages read until then", file=sys.stderr)
+        kept = "; --record was not written (a file already there is kept)" if a.record else ""
+        print(f"pagstream: analyze --mcap interrupted: the stats cover the messages read until then{kept}",
+              file=sys.stderr)  # fmt: skip
         return 130
     return 3 if getattr(a, "ros2", False) and stats["totals"].get("lost") else 0  # rmw_zenoh's sequence gaps
 
@@ -1064,24 +1098,26 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
     print(f"analyzing {what} as {analyzer_token_key(zid)}", file=sys.stderr, flush=True)
     t_end = None if a.duration is None else time.monotonic() + a.duration
     last_stats = last_flush = time.monotonic()
-    while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end) and an.error is None:
-        now = time.monotonic()
-        with lock:
-            an.tick(now)
-            presence.tick(now)
-            if a.stats and now - last_stats >= a.stats:
-                last_stats = now
-                print(f"stats {json.dumps(an.stats())}", file=sys.stderr, flush=True)
-            if out.writer is not None and now - last_flush >= 0.5:
-                out.writer.flush()
-                last_flush = now
-    presence.close()  # a group member stops serving before the others take over
-    token.undeclare()
-    for sub in subs:
-        sub.undeclare()
-    _finish_intake(worker, lock)
-    declared.close()
-    qbl.undeclare()  # after the last sample: a final query still sees every count
+    try:
+        while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end) and an.error is None:
+            now = time.monotonic()
+            with lock:
+                an.tick(now)
+                presence.tick(now)
+                if a.stats and now - last_stats >= a.stats:
+                    last_stats = now
+                    print(f"stats {json.dumps(an.stats())}", file=sys.stderr, flush=True)
+                if now - last_flush >= 0.5:
+                    out.flush_recording()
+                    last_flush = now
+    finally:  # the intake thread always ends before the process does
+        presence.close()  # a group member stops serving before the others take over
+        token.undeclare()
+        for sub in subs:
+            sub.undeclare()
+        _finish_intake(worker, lock)
+        declared.close()
+        qbl.undeclare()  # after the last sample: a final query still sees every count
 
 
 def _subscribe(a, session, an: Analyzer, lock, take, declared=None):

@@ -17,7 +17,18 @@ from collections.abc import Sequence
 from . import __version__
 from .errors import PagstreamError
 
-__all__ = ["COMMANDS", "build_parser", "entry", "main"]
+__all__ = ["COMMANDS", "abandon_thread", "build_parser", "entry", "main"]
+
+_abandoned: list[str] = []
+
+
+def abandon_thread(what: str) -> None:
+    """Say that a thread is left blocked in a library's native call that did not return in time
+    (e.g. a server's stop waiting on a client that stopped reading). The executable then ends with
+    ``os._exit`` once its output is flushed: such a thread returning while the interpreter shuts
+    down would abort the process (a forced unwind through the library's frames)."""
+    _abandoned.append(what)
+
 
 _RECORDERS = "pagstream.recorders.commands"
 _ANALYZERS = "pagstream.analyzers.commands"
@@ -106,6 +117,9 @@ def entry() -> None:
         if not code:  # else main has said why already
             print(f"pagstream: error: stdout: {err.strerror or err}", file=sys.stderr)
             code = 2
+    if _abandoned:
+        sys.stderr.flush()
+        os._exit(code)
     sys.exit(code)
 
 

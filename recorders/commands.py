@@ -242,13 +242,13 @@ UNCONFIRMED_EXIT = 3
 def replay(a: argparse.Namespace) -> int:
     from .replay import replay as play
     from .sources import recording_paths
-    from .zenoh_io import open_session
+    from .zenoh_io import session_for
 
     paths = recording_paths(a.recordings)
     if a.expect < 0:
         raise PagstreamError(f"--expect takes a number of analyzers >= 0, not {a.expect}")
     stop = stop_event()
-    with open_session(a) as session:
+    with session_for(a) as session:
         rep = play(
             session,
             paths,
@@ -369,7 +369,7 @@ def _replay_parser(sub, name: str, summary: str) -> None:
 def record(a: argparse.Namespace) -> int:
     from .outputs import check_file
     from .record import record as rec
-    from .zenoh_io import open_session
+    from .zenoh_io import session_for
 
     check_file(a.output)  # before any zenoh traffic: an unusable path is one line, at once
     stop = stop_event()
@@ -379,7 +379,7 @@ def record(a: argparse.Namespace) -> int:
         session_defaults(a)
     what = f"the ROS 2 topics of domain {a.domain} (rmw_zenoh)" if a.ros2 else a.key
     refused: dict[str, int] = {}
-    with open_session(a) as session:
+    with session_for(a) as session:
         counts = rec(
             session,
             a.output,
@@ -453,14 +453,14 @@ def _recover_parser(sub, name: str, summary: str) -> None:
 
 
 def router(a: argparse.Namespace) -> int:
-    from .zenoh_io import open_session
+    from .zenoh_io import session_for
 
     if not a.listen and not a.zenoh_config:
         raise PagstreamError(
             "router needs --listen ENDPOINT (e.g. tcp/0.0.0.0:7447 on a plant network) or --zenoh-config"
         )
     stop = stop_event()
-    with open_session(a, mode="router") as session:
+    with session_for(a, mode="router") as session:
         where = ", ".join(a.listen) or "the configured endpoints"
         print(f"zenoh router {session.info.zid()} listening on {where}", file=sys.stderr, flush=True)
         t_end = None if a.duration is None else time.monotonic() + a.duration
@@ -485,11 +485,11 @@ def _router_parser(sub, name: str, summary: str) -> None:
 # -- ros2 ------------------------------------------------------------------------------------------
 def ros2(a: argparse.Namespace) -> int:
     from .rmw_zenoh import Graph, session_defaults
-    from .zenoh_io import open_session
+    from .zenoh_io import session_for
 
     session_defaults(a)
     graph = Graph(a.domain)
-    with open_session(a) as session:
+    with session_for(a) as session:
         graph.load(session, timeout=a.wait)
     topics = graph.topics()
     if a.json:

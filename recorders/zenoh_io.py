@@ -27,18 +27,23 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import socket
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import zenoh
 
 from pagstream.errors import PagstreamError
 
+log = logging.getLogger("pagstream")
+
 __all__ = [
     "zenoh_config",
     "open_session",
+    "session_for",
+    "close_session",
     "reliable_publisher",
     "wait_matching",
     "drain",
@@ -147,6 +152,25 @@ def open_session(args, mode: str | None = None, settings: dict | None = None) ->
         return zenoh.open(cfg)
     except Exception as err:
         raise PagstreamError(f"cannot open a zenoh session ({err})") from err
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close ``session``. zenoh's "close operation timed out" (a peer that stopped reading still had
+    data queued to it, after ~10 s) is a warning, not a traceback: this process's own work is done."""
+    try:
+        session.close()
+    except zenoh.ZError as err:
+        log.warning("zenoh session: %s (a peer stopped reading; what was queued to it is lost to it)", err)
+
+
+@contextlib.contextmanager
+def session_for(args, mode: str | None = None, settings: dict | None = None) -> Iterator[zenoh.Session]:
+    """``open_session``'s session for a ``with`` block, closed by ``close_session`` at its end."""
+    session = open_session(args, mode, settings)
+    try:
+        yield session
+    finally:
+        close_session(session)
 
 
 def reliable_publisher(

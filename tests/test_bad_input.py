@@ -202,6 +202,30 @@ def test_recorder_on_a_full_disk_stops_with_one_line_and_keeps_every_complete_ch
         assert len(list(iter_messages(fixed))) == kept
 
 
+def test_a_live_analyzer_whose_recording_fills_the_disk_says_so_once_and_analyses_on(tmp_path):
+    """``analyze --record`` live on a disk that fills: one warning with what the file keeps, every
+    message still analysed and confirmed, the stats printed, then the error line and exit 2."""
+    from .proc import last_json
+
+    out, ep = tmp_path / "live.mcap", f"tcp/127.0.0.1:{free_port()}"
+    an = subprocess.Popen(
+        [sys.executable, "-c", FULL_DISK, "2000000", "analyze", "--listen", ep, "--record", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        wait_line(an, "analyzing")
+        rep = pag("replay", *sorted(RECORDINGS.glob("*.mcap")), "--rate", "0", "--expect", "1", "--connect", ep,
+                  timeout=120)  # fmt: skip
+    finally:
+        code, stdout, err = finish(an)
+    assert rep.returncode == 0, rep.stderr  # every message analysed and confirmed
+    line = one_error((code, stdout, err), str(out), "file too large", "stopped writing")
+    assert "internal error" not in err and err.count("stopped writing") == 2, err  # the warning, then the error
+    assert last_json(stdout)["stats"]["totals"]["runs"] == 26
+    kept = int(re.search(r"keeps the (\d+) messages", line).group(1))
+    assert 0 < kept == len(list(iter_messages(out)))
+
+
 def test_encode_and_recover_on_a_full_disk_keep_the_file_that_was_there(tmp_path):
     out = tmp_path / "copy.mcap"
     out.write_bytes(b"an older file")

@@ -92,16 +92,22 @@ def test_a_replay_stopped_by_sigint_says_what_it_sent_and_exits_130():
     assert len(got) <= sent < total
 
 
-def test_analyze_mcap_stopped_by_sigint_prints_the_stats_of_what_it_read_and_exits_130():
-    an = start("analyze", "--mcap", *map(str, sorted(RECORDINGS.glob("*.mcap"))))
+def test_analyze_mcap_stopped_by_sigint_prints_the_stats_of_what_it_read_and_exits_130(tmp_path):
+    """... and its ``--record`` copy, not whole, is not written: the file already there is kept."""
+    old = tmp_path / "old.mcap"
+    old.write_bytes(b"an older recording")
+    an = start("analyze", "--mcap", *map(str, sorted(RECORDINGS.glob("*.mcap"))), "--record", str(old))
     try:
         wait_line(an, "appeared")
     finally:
         code, out, err = finish(an)
     assert code == 130, err
     assert "analyze --mcap interrupted: the stats cover the messages read until then" in err
+    assert "--record was not written (a file already there is kept)" in err
     totals = last_json(out)["stats"]["totals"]
     assert 0 < totals["poses"]
+    assert old.read_bytes() == b"an older recording"
+    assert [p.name for p in tmp_path.iterdir()] == ["old.mcap"]
 
 
 def test_a_replay_stopped_while_sending_still_has_what_it_sent_confirmed():
