@@ -366,18 +366,22 @@ def _say(text: str) -> None:
     status(text, always=True)
 
 
-def _await_subscribers(pubs: dict, left: float, wait: float) -> None:
-    """Wait (``left`` s) until every key has a subscriber; on a terminal, say what for and how long."""
+def _await_subscribers(pubs: dict, left: float, wait: float, stop=None) -> bool:
+    """Wait (``left`` s) until every key has a subscriber; on a terminal, say what for and how long.
+    False when stopped first (SIGINT/SIGTERM), PagstreamError when some never come."""
     keys = sorted(pubs)
     shown = ", ".join(keys[:3]) + (f" and {len(keys) - 3} more" if len(keys) > 3 else "")
     status(f"waiting up to {left:.0f} s for a subscriber on each of {len(keys)} keys ({shown})")
     t0 = time.monotonic()
-    if not wait_matching(list(pubs.values()), left):
+    if not wait_matching(list(pubs.values()), left, stop):
+        if stop is not None and stop.is_set():
+            return False
         missing = sorted(k for k, p in pubs.items() if not p.matching_status.matching)
         raise PagstreamError(
             f"no subscriber for {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''} after {wait:g} s"
         )
     status(f"every key has a subscriber after {time.monotonic() - t0:.1f} s")
+    return True
 
 
 def _send(schedule, pubs: dict, rate: float, sender: int, stop) -> tuple[dict[str, int], bool]:
@@ -441,7 +445,8 @@ def replay(
         t_wait = time.monotonic()
         if analyzers is not None and not _await_analyzers(analyzers, expect, wait, stop, say):
             return ReplayReport({}, expect, complete=False, confirmed={})
-        _await_subscribers(pubs, max(wait - (time.monotonic() - t_wait), 1.0), wait)
+        if not _await_subscribers(pubs, max(wait - (time.monotonic() - t_wait), 1.0), wait, stop):
+            return ReplayReport({}, expect, complete=False, confirmed={} if analyzers is not None else None)
         sender = random.getrandbits(63) | 1
         say(f"sending {len(schedule)} messages on {len(keys)} keys (sender id {sender:x})")
         start = time.monotonic()

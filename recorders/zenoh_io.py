@@ -189,10 +189,11 @@ def reliable_publisher(
     )
 
 
-def wait_matching(publishers: list[zenoh.Publisher], timeout: float) -> bool:
-    """Wait until every publisher has a matching subscriber (puts before that are lost)."""
+def wait_matching(publishers: list[zenoh.Publisher], timeout: float, stop=None) -> bool:
+    """Wait until every publisher has a matching subscriber (puts before that are lost); False after
+    ``timeout`` s, or once ``stop`` (an Event-like flag) is set."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         if all(p.matching_status.matching for p in publishers):
             return True
         time.sleep(0.01)

@@ -127,3 +127,13 @@ def test_a_replay_stopped_while_sending_still_has_what_it_sent_confirmed():
     assert code == 130, err
     said = re.search(r"sent (\d+) messages for 1 robots \(stopped before the end\); (\d+) confirmed", out)
     assert said and 0 < int(said[1]) == int(said[2]), out
+
+
+def test_a_replay_stopped_while_it_waits_for_subscribers_ends_at_once_with_130():
+    one = RECORDINGS / "20121127-HIROSA-S-02.mcap"
+    rep = start("replay", str(one), "--listen", f"tcp/127.0.0.1:{free_port()}", "--wait", "60")
+    time.sleep(4.0)  # started, waiting for a subscriber that never comes
+    t0 = time.monotonic()
+    code, _, err = finish(rep)
+    assert code == 130 and time.monotonic() - t0 < 10, err
+    assert "replay interrupted before the end: 0 messages sent" in err
