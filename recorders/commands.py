@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -58,13 +60,50 @@ class StopSignal:
         self._set = True
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_DFL)
+        if _watch is not None:
+            _watch.handled += 1
+
+
+class _SignalWatch:
+    """A thread reading the signal numbers CPython's own C handler writes to a wake-up pipe
+    (``signal.set_wakeup_fd``). A Python handler runs only when the main thread next runs Python
+    code, late or never while it waits inside a library (a zenoh ``put`` pushed back by a stalled
+    subscriber); this thread sees each signal at once and, while the handlers lag behind it, sets
+    the current ``StopSignal`` and ends the process at the second (exit 128 + the signal's number).
+    One per process."""
+
+    def __init__(self) -> None:
+        self.stop: StopSignal | None = None
+        self.seen = self.handled = 0  # signals read here; signals the Python handler took
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._read, args=(r,), name="pagstream-signals", daemon=True).start()
+
+    def _read(self, r: int) -> None:
+        while True:
+            for signum in os.read(r, 64):
+                if signum not in (signal.SIGINT, signal.SIGTERM):
+                    continue
+                self.seen += 1
+                if self.seen - self.handled >= 2:  # two signals and the main thread took neither
+                    os._exit(128 + signum)
+                if self.seen > self.handled and self.stop is not None:
+                    self.stop.set()
+
+
+_watch: _SignalWatch | None = None
 
 
 def stop_event() -> StopSignal:
-    """A ``StopSignal`` with the SIGINT and SIGTERM handlers installed (from the main thread)."""
+    """A ``StopSignal`` with the SIGINT and SIGTERM handlers installed (call it from the main thread)."""
+    global _watch
     stop = StopSignal()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop._on_signal)
+    if _watch is None:
+        _watch = _SignalWatch()
+    _watch.stop = stop
     return stop
 
 

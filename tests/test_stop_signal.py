@@ -137,3 +137,28 @@ def test_a_replay_stopped_while_it_waits_for_subscribers_ends_at_once_with_130()
     code, _, err = finish(rep)
     assert code == 130 and time.monotonic() - t0 < 10, err
     assert "replay interrupted before the end: 0 messages sent" in err
+
+
+STUCK = """
+import signal, time
+from pagstream.recorders.commands import stop_event
+stop = stop_event()
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # another thread takes it: as if inside a library
+print("waiting", flush=True)
+time.sleep(60)  # the main thread does not run Python (its handlers) until this returns
+"""
+
+
+def test_a_second_signal_ends_the_process_while_the_main_thread_waits_inside_a_library():
+    proc = subprocess.Popen([sys.executable, "-c", STUCK], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert read_line(proc, 30) == "waiting"
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.3)
+        assert proc.poll() is None  # the first only asks it to stop
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 128 + signal.SIGINT and time.monotonic() - t0 < 5
+    finally:
+        proc.kill()
+        proc.wait(10)
