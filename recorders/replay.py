@@ -151,6 +151,9 @@ def replay_schedule(
     return schedule
 
 
+GONE_S = 10.0
+"""How long (s) an analyzer's liveliness token must stay gone before replay stops waiting for its
+confirmations."""
 INTERRUPTED_DRAIN_S = 2.0
 """How long (s) a replay stopped while sending still waits for the confirmations of what it sent."""
 
@@ -202,6 +205,7 @@ class _Analyzers:
     def __init__(self, session: zenoh.Session):
         self._lock = threading.Lock()
         self._alive: set[str] = set()
+        self._gone: dict[str, float] = {}  # zid -> when its token went (monotonic s)
         self._sub = session.liveliness().declare_subscriber(ANALYZER_TOKENS, self._on_token, history=True)
 
     def _on_token(self, s: zenoh.Sample) -> None:
@@ -209,13 +213,23 @@ class _Analyzers:
         with self._lock:
             if s.kind == zenoh.SampleKind.PUT:
                 self._alive.add(zid)
+                self._gone.pop(zid, None)
             else:
                 self._alive.discard(zid)
+                self._gone[zid] = time.monotonic()
 
     @property
     def alive(self) -> set[str]:
         with self._lock:
             return set(self._alive)
+
+    @property
+    def left(self) -> set[str]:
+        """Analyzers whose token has been gone ``GONE_S`` s: ended or died (a link zenoh closed and
+        reopened, a stalled analyzer's, brings the token back sooner)."""
+        now = time.monotonic()
+        with self._lock:
+            return {z for z, t in self._gone.items() if now - t >= GONE_S}
 
     def wait(self, n: int, timeout: float, stop) -> tuple[set[str], float]:
         """Wait (at most ``timeout`` s) until ``n`` analyzers are alive; ``(alive, seconds waited)``."""
@@ -286,12 +300,13 @@ def _drain(
             for k, v in ans["keys"].items():
                 if isinstance(v, list) and len(v) == 2 and all(type(x) is int for x in v):
                     st["keys"][k] = (v[0], v[1])
-        alive = analyzers.alive
-        everyone = len(state) >= expect and alive <= set(state)  # every analyzer alive has answered
+        alive, left = analyzers.alive, analyzers.left
+        # every analyzer alive has answered (as many as expected, unless some ended meanwhile)
+        everyone = alive <= set(state) and (len(state) >= expect or bool(left))
         for k in list(outstanding):
-            servers = [st for st in state.values() if robot_of[k] in st["serves"]]
+            servers = [st for z, st in state.items() if robot_of[k] in st["serves"] and z not in left]
             if not servers:
-                if everyone:  # nobody serves this robot: it cannot be confirmed
+                if everyone:  # nobody serves this robot (any more): it cannot be confirmed
                     unserved.add(robot_of[k])
                     outstanding.discard(k)
             elif all(st["keys"].get(k, (0, 0))[1] >= sent[k] for st in servers):
@@ -299,8 +314,8 @@ def _drain(
         if outstanding:
             if time.monotonic() - last_note >= 5.0:
                 last_note = time.monotonic()
-                left = sum(sent[k] for k in outstanding)
-                say(f"still waiting for {len(outstanding)} keys ({left} messages) to be confirmed")
+                waiting = sum(sent[k] for k in outstanding)
+                say(f"still waiting for {len(outstanding)} keys ({waiting} messages) to be confirmed")
             time.sleep(min(0.2, max(deadline - time.monotonic(), 0)))
     confirmed: dict[str, int] = {}
     for k, n in sent.items():

@@ -162,3 +162,28 @@ def test_a_second_signal_ends_the_process_while_the_main_thread_waits_inside_a_l
     finally:
         proc.kill()
         proc.wait(10)
+
+
+def test_a_replay_whose_analyzer_dies_stops_waiting_for_its_confirmations():
+    """SIGKILL of the only analyzer while a replay sends: its liveliness token goes, so the replay
+    does not wait out --drain (30 s) for answers that cannot come (10 s after the token went, it
+    stops); it names what was not confirmed."""
+    one = RECORDINGS / "20121127-HIROSA-S-02.mcap"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    an = start("analyze", "--listen", ep)
+    rep = None
+    try:
+        wait_line(an, "analyzing")
+        rep = start("replay", str(one), "--rate", "4", "--expect", "1", "--connect", ep)
+        wait_line(rep, "sending")
+        time.sleep(1.0)
+        an.kill()
+        an.wait(10)
+        t_kill = time.monotonic()
+        code, out, err = finish(rep, sig=signal.SIGCONT, timeout=60)  # let it end by itself
+    finally:
+        finish(an)
+        if rep is not None and rep.poll() is None:
+            finish(rep)
+    assert code == 3 and time.monotonic() - t_kill < 25, err
+    assert "not confirmed by the analyzers" in err and "no analyzer serves hiro" in err, err
