@@ -482,11 +482,14 @@ class BehaviorTracker(_LinearCache):
         opens a behavior then moves the filter at once, instead of after the windows have filled
         with the new behavior's symbols, and the middle of a long behavior holds it.
     emission_power : float or "auto"
-        The window classifier's likelihood ratios are raised to this power (0 < p <= 1) before
+        The window classifier's likelihood ratios are raised to this power (p > 0) before
         filtering (``auto``: the one of ``POWERS`` that tracks held-out training runs best): its
         rows overlap from one symbol to the next, so a run of them is far less independent
         evidence than the product of their ratios claims; < 1 keeps a few confidently wrong
-        symbols in the middle of a behavior from jumping the filter through the cycle.
+        symbols in the middle of a behavior from jumping the filter through the cycle. > 1 is for
+        tasks whose short window is right at once where the learned chance of staying holds the
+        filter in the behavior before for several symbols (behaviors revisited in any order, as a
+        welder's ``align`` and ``weld``).
     step : float
         The grammar's unit step (m): the geometry columns count positions in unit steps.
     max_speed : float or None
@@ -495,7 +498,7 @@ class BehaviorTracker(_LinearCache):
     """
 
     FEATURE_SETS = ("local", "local+geometry", "compact")  # what ``auto`` chooses from, the first on ties
-    POWERS = (0.5, 1.0)  # the emission powers ``auto`` chooses from
+    POWERS = (0.5, 1.0, 2.0)  # the emission powers ``auto`` chooses from, the first on ties
     HOLD = 0.01  # the published behavior leaves the learned transitions only when they hold less than this
     WINDOWS = (12, 8, 4)  # the windows (symbols) ``auto`` chooses from, the first on ties
     LAYOUT = 3  # version of the WindowFeatures columns; a model with another layout must be retrained

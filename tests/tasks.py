@@ -436,6 +436,44 @@ PHASES: dict[str, tuple[str, ...]] = {  # each task's behaviors, in order of fir
     "one_phase": ("wipe",),
     "fast_10hz": ("transit", "inspect", "return"),
 }
+
+
+def welding(n_runs: int = 12, seed: int = 0) -> list[Run]:
+    """250 Hz, mm-cm scale: ``align`` (2-3 small slow corrections with dwells) and ``weld`` (a slow
+    weaving seam, then a dwell) revisited 1-3 times in any order of seams, then ``retreat`` (up and
+    away, never left). Not in ``TASKS``: the tracker's test of behaviors that revisit each other."""
+    runs = []
+    for i, rng in enumerate(_rngs(seed, n_runs, 606)):
+        scale, speed = rng.uniform(0.8, 1.2), rng.uniform(0.7, 1.3)
+        b = _RunBuilder(rng, np.array([0.5, 0.1, 0.05]) + rng.normal(scale=0.01, size=3), 250.0)
+        for _ in range(int(rng.integers(1, 4))):
+            b.phase("align")
+            for _ in range(int(rng.integers(2, 4))):
+                b.travel(line(rng.normal(scale=0.006 * scale, size=3)), rng.uniform(0.005, 0.01) * speed)
+                b.dwell(rng.uniform(0.05, 0.4))
+            h, length, weave = rng.uniform(0, 2 * np.pi), rng.uniform(0.03, 0.08) * scale, rng.uniform(0.001, 0.002)
+            d, a, n = _horizontal(h), _horizontal(h + 1.57), length / 0.004
+
+            def seam(u, d=d, a=a, length=length, weave=weave, n=n):
+                return u[:, None] * length * d + (weave * np.sin(2 * np.pi * n * u))[:, None] * a
+
+            b.phase("weld").move(seam, length / (rng.uniform(0.004, 0.008) * speed), law=cruise)
+            b.dwell(rng.uniform(0.1, 0.8))
+        b.phase("retreat").travel(bend([0.05, 0.05, 0.1], [1, 0, 0], 0.02), rng.uniform(0.05, 0.1) * speed)
+        meta = _meta(scale, speed, seed)
+        runs.append(
+            b.run(
+                robot="welder",
+                run_id=f"welding-s{seed}-{i:03d}",
+                source="synthetic_welding",
+                frame_id="cell",
+                tracking_m=5e-5,
+                metadata=meta,
+            )
+        )
+    return runs
+
+
 TASKS: dict[str, Callable[..., list[Run]]] = {
     "pick_and_place": pick_and_place,
     "two_phase": two_phase,

@@ -4,6 +4,8 @@ chunking (with positions, and through the pipeline), and models saved before its
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -20,7 +22,7 @@ from pagstream.run import behavior_at
 from pagstream.task import Task
 from pagstream.training import expected_fit_warnings, fit_task
 
-from .tasks import _RunBuilder, line, pick_and_place
+from .tasks import _RunBuilder, line, pick_and_place, welding
 from .test_stream_checks import CHECK, StreamCase, check_stream, cuts, rolling_case
 
 
@@ -93,6 +95,11 @@ def test_the_compiled_filter_is_the_documented_one_and_old_models_filter_as_befo
     X = window_features(g.symbol, g.time, tracker.base, tracker.window_size, test[0].run.xyz[g.sample], tracker.step)
     got = tracker.posteriors(X)
     assert np.allclose(got, _reference(tracker, X), rtol=0, atol=1e-9)
+    for power in BehaviorTracker.POWERS:  # every power the choice may make, > 1 too
+        other = copy.copy(tracker)
+        other.__dict__.pop("_linear_cache", None)
+        other.emission_power_ = power
+        assert np.allclose(other.posteriors(X), _reference(other, X), rtol=0, atol=1e-9)
     # a model saved before the boundary, the power and the window choice: the plain HMM of its window
     old = BehaviorTracker()
     old.__dict__.update({k: v for k, v in tracker.__dict__.items() if not k.startswith("_linear")})
@@ -437,3 +444,23 @@ def test_a_crafted_pause_rule_is_refused_when_the_model_loads(cyclic, tmp_path, 
     with pytest.raises(ModelError, match="crafted.pagmodel: tracker field") as err:
         load_model(tmp_path / "crafted.pagmodel")
     assert says in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_task_whose_behaviors_revisit_each_other_trusts_its_short_window_more():
+    """Welding revisits ``align`` and ``weld`` in any order: the 4-symbol window is right at once
+    where the learned chance of staying held the filter in the behavior before for several symbols.
+    The choice on the training runs takes an emission power above 1, which tracks the held-out runs
+    better than the same tracker at the powers <= 1 (measured: power 2, 87.4% of the frames, against
+    86.2% at 1, the power chosen before 2 was a candidate, and 85.3% at 0.5)."""
+    runs = welding(12, 2)
+    task = Task.from_runs(runs[:6])
+    train, test = (label_runs(r, "aff", 19, task.step, task.max_speed) for r in (runs[:6], runs[6:]))
+    with expected_fit_warnings():
+        model = fit_task(train, "behavior", encoder="AFF", base=19, step=task.step, max_speed=task.max_speed)
+    assert model.tracker.emission_power_ > 1.0
+    chosen = online_metrics({"behavior": model}, test)["frame_accuracy_all"]
+    for power in (0.5, 1.0):
+        weaker = copy.deepcopy(model)
+        weaker.tracker.emission_power_ = power
+        weaker.tracker.__dict__.pop("_linear_cache", None)
+        assert chosen >= online_metrics({"behavior": weaker}, test)["frame_accuracy_all"] + 0.005
