@@ -488,8 +488,8 @@ class BehaviorTracker(_LinearCache):
         evidence than the product of their ratios claims; < 1 keeps a few confidently wrong
         symbols in the middle of a behavior from jumping the filter through the cycle. > 1 is for
         tasks whose short window is right at once where the learned chance of staying holds the
-        filter in the behavior before for several symbols (behaviors revisited in any order, as a
-        welder's ``align`` and ``weld``).
+        filter in the behavior before for several symbols (behaviors that alternate, as a welder's
+        ``align`` and ``weld``).
     step : float
         The grammar's unit step (m): the geometry columns count positions in unit steps.
     max_speed : float or None

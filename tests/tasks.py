@@ -440,8 +440,8 @@ PHASES: dict[str, tuple[str, ...]] = {  # each task's behaviors, in order of fir
 
 def welding(n_runs: int = 12, seed: int = 0) -> list[Run]:
     """250 Hz, mm-cm scale: ``align`` (2-3 small slow corrections with dwells) and ``weld`` (a slow
-    weaving seam, then a dwell) revisited 1-3 times in any order of seams, then ``retreat`` (up and
-    away, never left). Not in ``TASKS``: the tracker's test of behaviors that revisit each other."""
+    weaving seam, then a dwell) alternating, 1-3 seams, then ``retreat`` (up and away, never left).
+    Not in ``TASKS``: the tracker's test of behaviors that alternate."""
     runs = []
     for i, rng in enumerate(_rngs(seed, n_runs, 606)):
         scale, speed = rng.uniform(0.8, 1.2), rng.uniform(0.7, 1.3)

@@ -446,8 +446,8 @@ def test_a_crafted_pause_rule_is_refused_when_the_model_loads(cyclic, tmp_path, 
     assert says in str(err.value) and "\n" not in str(err.value)
 
 
-def test_a_task_whose_behaviors_revisit_each_other_trusts_its_short_window_more():
-    """Welding revisits ``align`` and ``weld`` in any order: the 4-symbol window is right at once
+def test_a_task_whose_behaviors_alternate_trusts_its_short_window_more():
+    """Welding alternates ``align`` and ``weld`` (1-3 seams): the 4-symbol window is right at once
     where the learned chance of staying held the filter in the behavior before for several symbols.
     The choice on the training runs takes an emission power above 1, which tracks the held-out runs
     better than the same tracker at the powers <= 1 (measured: power 2, 87.4% of the frames, against
