@@ -816,7 +816,7 @@ class _Outputs:
         if session is not None:
             from pagstream.recorders.zenoh_io import Publishers
 
-            self.publishers = Publishers(session, express=True)  # a symbol leaves at once, not batched
+            self.publishers = Publishers(session)
             if getattr(a, "ros2", False):  # the grammar and annotations as ROS 2 topics too
                 from pagstream.recorders.rmw_zenoh import Ros2Outputs
 

@@ -444,9 +444,7 @@ def replay(
 ) -> ReplayReport:
     """Publish every recording's input streams; returns what was sent (and confirmed).
 
-    ``rate`` scales the recorded timing (0: as fast as the subscribers take them; BLOCK); paced,
-    each message leaves at once as a robot's own would (zenoh's ``express``), at ``rate`` 0 zenoh
-    batches them. With
+    ``rate`` scales the recorded timing (0: as fast as the subscribers take them; BLOCK). With
     ``expect`` = N > 0, nothing is sent before N analyzers are alive (``wait`` s, else
     PagstreamError), and afterwards the analyzers serving each robot are asked until they confirm
     every message, or ``drain`` s pass (``ReplayReport.unconfirmed``). With 0, publishers wait for
@@ -455,7 +453,7 @@ def replay(
     schedule = replay_schedule(fleet_plan(paths, rename, ros), loops=loops, batch=batch, stagger=stagger)
     keys = sorted({it[2] for it in schedule})
     analyzers = _Analyzers(session) if expect > 0 else None
-    pubs = {key: reliable_publisher(session, key, express=rate > 0) for key in keys}
+    pubs = {key: reliable_publisher(session, key) for key in keys}
     try:
         t_wait = time.monotonic()
         if analyzers is not None and not _await_analyzers(analyzers, expect, wait, stop, say):

@@ -173,19 +173,14 @@ def session_for(args, mode: str | None = None, settings: dict | None = None) -> 
         close_session(session)
 
 
-def reliable_publisher(
-    session: zenoh.Session, key: str, *, block: bool = True, express: bool = False
-) -> zenoh.Publisher:
+def reliable_publisher(session: zenoh.Session, key: str, *, block: bool = True) -> zenoh.Publisher:
     """A reliable JSON publisher; ``block`` (congestion control BLOCK) makes it never drop, at the
-    price of waiting for slow subscribers (DROP instead: never wait, drop under congestion).
-    ``express``: each message leaves at once instead of waiting in zenoh's batch (up to
-    ``transport/link/tx/queue/batching/time_limit``, 1 ms): lower latency, more writes."""
+    price of waiting for slow subscribers (DROP instead: never wait, drop under congestion)."""
     return session.declare_publisher(
         key,
         encoding=zenoh.Encoding.APPLICATION_JSON,
         congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
         reliability=zenoh.Reliability.RELIABLE,
-        express=express,
     )
 
 
@@ -302,17 +297,16 @@ class Publishers:
     ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (5 s by default).
     """
 
-    def __init__(self, session: zenoh.Session, block: bool = True, express: bool = False):
+    def __init__(self, session: zenoh.Session, block: bool = True):
         self._session = session
         self._block = block
-        self._express = express
         self._pubs: dict[str, zenoh.Publisher] = {}
         self.sent = 0
 
     def put(self, key: str, data: bytes, attachment: bytes | zenoh.ZBytes | None = None) -> None:
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = reliable_publisher(self._session, key, block=self._block, express=self._express)
+            pub = self._pubs[key] = reliable_publisher(self._session, key, block=self._block)
         pub.put(data, attachment=attachment)
         self.sent += 1
 
