@@ -670,6 +670,13 @@ class Analyzer:
                     self._send(robot, p.flush(), time.time_ns())
                 self.evict(robot)
 
+    def away(self, seconds: float) -> None:
+        """The analyzer itself did not run for ``seconds`` (stopped, starved of CPU): its robots'
+        silence clocks move on by that, so what still waits in its own queue is not taken for
+        silence (their runs would be closed and split in two)."""
+        for robot in self._seen:
+            self._seen[robot] += seconds
+
     def evict(self, robot: str, reason: str | None = None) -> None:
         """Drop a robot's state (pipeline, routes, fault and delivery counters); its counters are
         added to ``evicted`` / ``evicted_faults``, so the totals stay true. A robot that comes back
@@ -1097,11 +1104,14 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
     token = session.liveliness().declare_token(analyzer_token_key(zid))  # ready: models and kernels are loaded
     print(f"analyzing {what} as {analyzer_token_key(zid)}", file=sys.stderr, flush=True)
     t_end = None if a.duration is None else time.monotonic() + a.duration
-    last_stats = last_flush = time.monotonic()
+    last_stats = last_flush = last = time.monotonic()
     try:
         while not stop.wait(0.05) and (t_end is None or time.monotonic() < t_end) and an.error is None:
             now = time.monotonic()
             with lock:
+                if now - last > AWAY_S:  # this loop, and so the analyzer, did not run meanwhile
+                    an.away(now - last)
+                last = now
                 an.tick(now)
                 presence.tick(now)
                 if a.stats and now - last_stats >= a.stats:
@@ -1118,6 +1128,10 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
         _finish_intake(worker, lock)
         declared.close()
         qbl.undeclare()  # after the last sample: a final query still sees every count
+
+
+AWAY_S = 1.0
+"""A serving loop (every 50 ms) that did not run for this long (s) means the analyzer was away."""
 
 
 def _subscribe(a, session, an: Analyzer, lock, take, declared=None):

@@ -622,3 +622,34 @@ def test_a_message_over_zenohs_size_limit_never_reaches_the_analyzer_and_is_coun
     totals = last_json(out)["stats"]["totals"]
     assert (totals["poses"], totals["received"], totals["lost"], totals["faults"]) == (29, 29, 1, {}), totals
     assert "1 message(s) lost on pag/big/pose (sequence number 11, expected 10)" in err
+
+
+def test_an_analyzer_stopped_longer_than_idle_does_not_take_its_own_backlog_for_silence():
+    """SIGSTOP the analyzer for 3.5 s (longer than ``--idle 2``) while a robot streams at its
+    rate: when it runs again, the robot's messages wait in its own queue, so its run is neither
+    closed nor split in two (one run, nothing evicted, every message confirmed)."""
+    one = RECORDINGS / "20160930-HIRO_ERROR-06.mcap"  # 10 s
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    an = start("analyze", "--listen", ep, "--idle", "2")
+    rep = None
+    try:
+        wait_line(an, "analyzing")
+        rep = start("replay", str(one), "--rate", "1", "--expect", "1", "--connect", ep)
+        wait_line(rep, "sending")
+        time.sleep(2.0)
+        an.send_signal(signal.SIGSTOP)
+        try:
+            time.sleep(3.5)
+        finally:
+            an.send_signal(signal.SIGCONT)
+        _, rerr = rep.communicate(timeout=60)
+        assert rep.returncode == 0, rerr
+    finally:
+        an.send_signal(signal.SIGCONT)
+        code, out, err = finish(an)
+        if rep is not None and rep.poll() is None:
+            finish(rep)
+    assert code == 0, err
+    assert "state dropped" not in err, err
+    totals = last_json(out)["stats"]["totals"]
+    assert totals["runs"] == 1 and totals.get("evicted", 0) == 0, totals
