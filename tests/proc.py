@@ -40,6 +40,19 @@ def wait_line(proc: subprocess.Popen, needle: str, timeout: float = 30.0) -> Non
     raise AssertionError(f"{proc.args[3]} never said {needle!r} (exit {proc.poll()})")
 
 
+def wait_handler(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 30.0) -> None:
+    """Wait until ``proc`` catches ``sig`` (its ``SigCgt`` mask in /proc): SIGTERM is caught once a
+    command has installed its stop handlers (``stop_event``), which Python does not do by itself."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        with contextlib.suppress(OSError):
+            for line in Path(f"/proc/{proc.pid}/status").read_text().splitlines():
+                if line.startswith("SigCgt:") and int(line.split()[1], 16) >> (sig - 1) & 1:
+                    return
+        time.sleep(0.02)
+    raise AssertionError(f"{proc.args[3]} never caught signal {sig} (exit {proc.poll()})")
+
+
 def finish(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 60.0) -> tuple[int, str, str]:
     """Signal a process we started and collect its output; kill it if it does not end in time."""
     with contextlib.suppress(ProcessLookupError):

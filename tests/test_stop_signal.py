@@ -14,7 +14,7 @@ from pagstream.analyzers.processes import free_port
 from pagstream.recorders.zenoh_io import zenoh_config
 
 from .conftest import RECORDINGS, ROOT
-from .proc import finish, last_json, start, topic_counts, wait_line
+from .proc import finish, last_json, start, topic_counts, wait_handler, wait_line
 
 WAITS = """
 import sys, time
@@ -132,7 +132,8 @@ def test_a_replay_stopped_while_sending_still_has_what_it_sent_confirmed():
 def test_a_replay_stopped_while_it_waits_for_subscribers_ends_at_once_with_130():
     one = RECORDINGS / "20121127-HIROSA-S-02.mcap"
     rep = start("replay", str(one), "--listen", f"tcp/127.0.0.1:{free_port()}", "--wait", "60")
-    time.sleep(4.0)  # started, waiting for a subscriber that never comes
+    wait_handler(rep)  # its stop handlers are in: next it waits for a subscriber that never comes
+    time.sleep(1.0)
     t0 = time.monotonic()
     code, _, err = finish(rep)
     assert code == 130 and time.monotonic() - t0 < 10, err
