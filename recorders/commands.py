@@ -310,10 +310,12 @@ def replay(a: argparse.Namespace) -> int:
         names = ", ".join(f"{r} ({n})" for r, n in sorted(lost.items(), key=lambda x: (-x[1], x[0]))[:20])
         more = f" and {len(lost) - 20} more" if len(lost) > 20 else ""
         unserved = f"; no analyzer serves {', '.join(rep.unserved[:10])}" if rep.unserved else ""
-        if not rep.complete:
+        if not rep.complete:  # stopped while sending, then waited briefly
             when = f"within {rep.drain_s:.1f} s of the interruption"
+        elif stop.is_set():  # stopped while waiting
+            when = f"when interrupted, {rep.drain_s:.1f} s into the wait"
         else:
-            when = f"when interrupted, {rep.drain_s:.1f} s into the wait" if stop.is_set() else f"after {a.drain:g} s"
+            when = f"after {a.drain:g} s"
         print(
             f"pagstream: error: {sum(lost.values())} of {sum(rep.sent.values())} messages not confirmed by the "
             f"analyzers {when}, robots (unconfirmed messages): {names}{more}{unserved}",
