@@ -45,13 +45,16 @@ import sys
 import threading
 import time
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from pagstream import records as rec
 from pagstream.errors import UsageError
 from pagstream.recorders.zenoh_io import ANALYZER_TOKENS, ANALYZERS
+
+if TYPE_CHECKING:
+    from pagstream.recorders.commands import Stop
 
 __all__ = [
     "GROUPS",
@@ -246,7 +249,7 @@ class Group:
                 self._set_view(frozenset(members), time.monotonic())
 
     # -- life cycle ------------------------------------------------------------------------------
-    def join(self, analyzer, lock: threading.Lock, stop: threading.Event | None = None) -> None:
+    def join(self, analyzer, lock: threading.Lock, stop: Stop | None = None) -> None:
         """Declare the token and watch the others; return once the view has settled (``settle`` s)."""
         self._an, self._lock = analyzer, lock
         live = self.session.liveliness()
@@ -352,7 +355,9 @@ class Presence:
     """What a zenoh analyzer adds to its serving loop: the ``status`` queryable and, with a group,
     the membership (joined at once: this returns when the view has settled)."""
 
-    def __init__(self, session: zenoh.Session, analyzer, group: Group | None, lock: threading.Lock, stop=None):
+    def __init__(
+        self, session: zenoh.Session, analyzer, group: Group | None, lock: threading.Lock, stop: Stop | None = None
+    ):
         self.group = group
         self._status = declare_status(session, analyzer, group)
         if group is not None:

@@ -74,11 +74,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, format="pagstream: %(levelname)s: %(message)s"
-    )
-    try:
+    try:  # a Ctrl-C while the command's modules load (seconds for some) is an interruption too
+        args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+        logging.basicConfig(
+            level=logging.DEBUG if args.verbose else logging.INFO, format="pagstream: %(levelname)s: %(message)s"
+        )
         return int(args.run(args) or 0)
     except PagstreamError as err:
         print(f"pagstream: error: {err}", file=sys.stderr)

@@ -17,13 +17,22 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Protocol
 
 from pagstream import options
 from pagstream.errors import OutputError, PagstreamError
 
-__all__ = ["register", "stop_event"]
+__all__ = ["Stop", "StopSignal", "register", "stop_event"]
 
 log = logging.getLogger("pagstream")
+
+
+class Stop(Protocol):
+    """What a long-running loop asks whether it should finish: a ``StopSignal`` or a ``threading.Event``."""
+
+    def is_set(self) -> bool: ...
+
+    def wait(self, timeout: float | None = None) -> bool: ...
 
 
 class StopSignal:

@@ -6,6 +6,7 @@ import logging
 import os
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -13,6 +14,9 @@ from pagstream import records
 from pagstream.errors import DecodeError, InputError
 
 from .mcap_io import McapRecordWriter, Salvage, salvage_messages
+
+if TYPE_CHECKING:
+    from .commands import Stop
 
 __all__ = ["record", "recover"]
 
@@ -25,7 +29,7 @@ def record(
     *,
     key: str = "pag/**",
     duration: float | None = None,
-    stop: threading.Event | None = None,
+    stop: Stop | None = None,
     flush_every: float = 0.5,
     queue: int = 100_000,
     on_start=None,

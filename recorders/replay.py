@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -32,6 +33,9 @@ from .zenoh_io import (
     unpack_attachment,
     wait_matching,
 )
+
+if TYPE_CHECKING:
+    from .commands import Stop
 
 __all__ = [
     "fleet_names",
@@ -381,7 +385,7 @@ def _say(text: str) -> None:
     status(text, always=True)
 
 
-def _await_subscribers(pubs: dict, left: float, wait: float, stop=None) -> bool:
+def _await_subscribers(pubs: dict, left: float, wait: float, stop: Stop | None = None) -> bool:
     """Wait (``left`` s) until every key has a subscriber; on a terminal, say what for and how long.
     False when stopped first (SIGINT/SIGTERM), PagstreamError when some never come."""
     keys = sorted(pubs)
@@ -436,7 +440,7 @@ def replay(
     batch: int = 1,
     stagger: float = 0.0,
     wait: float = 10.0,
-    stop=None,
+    stop: Stop | None = None,
     ros=None,
     expect: int = 0,
     drain: float = 30.0,

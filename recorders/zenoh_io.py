@@ -32,10 +32,14 @@ import socket
 import struct
 import time
 from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 import zenoh
 
 from pagstream.errors import PagstreamError
+
+if TYPE_CHECKING:
+    from .commands import Stop
 
 log = logging.getLogger("pagstream")
 
@@ -184,7 +188,7 @@ def reliable_publisher(session: zenoh.Session, key: str, *, block: bool = True) 
     )
 
 
-def wait_matching(publishers: list[zenoh.Publisher], timeout: float, stop=None) -> bool:
+def wait_matching(publishers: list[zenoh.Publisher], timeout: float, stop: Stop | None = None) -> bool:
     """Wait until every publisher has a matching subscriber (puts before that are lost); False after
     ``timeout`` s, or once ``stop`` (an Event-like flag) is set."""
     deadline = time.monotonic() + timeout
