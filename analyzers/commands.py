@@ -61,23 +61,35 @@ def _whole_rrd(path: str) -> bool:
         return False
 
 
-@contextlib.contextmanager
-def _rrd_files(targets: list):
-    """The Rerun targets with every ``save`` file checked now and written under a hidden name, which
-    takes the file's place once Rerun has finished it whole (OutputError naming it if not: a file
-    already there is kept)."""
-    from pagstream.recorders.outputs import output_error, partial_name
+class _RrdFiles:
+    """A ``with`` block's Rerun targets (``targets``), every ``save`` file checked now and written
+    under a hidden name, which takes the file's place once Rerun has finished it whole (OutputError
+    naming it if not: a file already there is kept): at ``finish``, or at the block's end when it
+    ends without an error."""
 
-    from .rerun_sink import RerunTarget
+    def __init__(self, targets: list):
+        from pagstream.recorders.outputs import partial_name
 
-    hidden = {}
-    for t in targets:
-        if t.kind == "save":
-            _writable(t.arg)
-            hidden[t.arg] = str(partial_name(t.arg))
-    try:
-        yield [RerunTarget("save", hidden[t.arg]) if t.kind == "save" else t for t in targets]
-        for final, tmp in hidden.items():
+        from .rerun_sink import RerunTarget
+
+        self._hidden: dict[str, str] = {}
+        for t in targets:
+            if t.kind == "save":
+                _writable(t.arg)
+                self._hidden[t.arg] = str(partial_name(t.arg))
+        self.targets = [RerunTarget("save", self._hidden[t.arg]) if t.kind == "save" else t for t in targets]
+        self._finished = False
+
+    def __enter__(self) -> _RrdFiles:
+        return self
+
+    def finish(self) -> None:
+        from pagstream.recorders.outputs import output_error
+
+        if self._finished:
+            return
+        self._finished = True
+        for final, tmp in self._hidden.items():
             if not _whole_rrd(tmp):
                 kept = "the file already there is kept" if os.path.exists(final) else "nothing written"
                 raise OutputError(f"{final}: Rerun could not write the whole file (see its message above; {kept})")
@@ -85,10 +97,15 @@ def _rrd_files(targets: list):
                 os.replace(tmp, final)
             except OSError as err:
                 raise output_error(final, err) from None
-    finally:
-        for tmp in hidden.values():
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if exc_type is None:
+                self.finish()
+        finally:
+            for tmp in self._hidden.values():
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
 
 
 # -- demo, review, encode -----------------------------------------------------------------------
@@ -101,9 +118,9 @@ def demo(a: argparse.Namespace) -> int:
     models = _models(a.model if a.model is not None else [])
     enc = options.encoding(a, models)
     paths = _paths([a.recordings])
-    with _rrd_files([RerunTarget("save", a.output)]) as targets:
+    with _RrdFiles([RerunTarget("save", a.output)]) as files:
         rep = log_review(
-            paths, targets=targets, encoding=enc, recording_id="pagstream-demo", models=models, strict=a.strict,
+            paths, targets=files.targets, encoding=enc, recording_id="pagstream-demo", models=models, strict=a.strict,
         )  # fmt: skip
     base, step = enc.base, enc.step
     how = f"{rep.runs[0].encoder}/DCC{base}, step {options.step_text(step)}"
@@ -145,12 +162,8 @@ def _demo_parser(sub, name: str, summary: str) -> None:
     p.set_defaults(run=demo)
 
 
-DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
-"""Where ``--rerun connect`` (no URL) and ``spawn`` send: the Rerun SDK's default."""
-
-
 def review(a: argparse.Namespace) -> int:
-    from .rerun_sink import RerunTarget
+    from .rerun_sink import DEFAULT_VIEWER, RerunTarget, undelivered, viewer_targets
     from .review import review as log_review
     from .review import serve_web
 
@@ -164,10 +177,10 @@ def review(a: argparse.Namespace) -> int:
         targets = [RerunTarget("save", "pagstream-review.rrd")]
     models = _models(a.model)
     enc = options.encoding(a, models)
-    with _rrd_files(targets) as hidden:
-        rep = log_review(paths, targets=hidden, encoding=enc, models=models, ros=_ros(a), strict=a.strict)
+    with _RrdFiles(targets) as files:
+        rep = log_review(paths, targets=files.targets, encoding=enc, models=models, ros=_ros(a), strict=a.strict)
     said = {"save": "wrote {}", "connect": "sent to {}", "spawn": "sent to the spawned viewer"}
-    viewers = [t for t in targets if t.kind in ("connect", "spawn")]
+    viewers = viewer_targets(targets)
     where = [
         said[t.kind].format(t.arg or DEFAULT_VIEWER)
         for t in targets
@@ -184,13 +197,7 @@ def review(a: argparse.Namespace) -> int:
         said = ", ".join(f"{k} {v}" for k, v in sorted(counted.items()))
         print(f"pagstream: warning: Rerun calls that failed (the file may lack them): {said}", file=sys.stderr)
     if rep.viewer_error:
-        names = " and ".join(
-            "the spawned Rerun viewer" if t.kind == "spawn" else f"the Rerun viewer at {t.arg or DEFAULT_VIEWER}"
-            for t in viewers
-        )
-        raise OutputError(
-            f"{names} did not get the data: {rep.viewer_error} (no viewer listening there, or it went away)"
-        )
+        raise undelivered(viewers, rep.viewer_error)
     if web:
         from .processes import stop
 
@@ -578,9 +585,9 @@ def analyze(a: argparse.Namespace) -> int:
         return serve(a, models, options.encoding(a, models))
     from .rerun_sink import RerunTarget
 
-    with _rrd_files([RerunTarget.parse(s) for s in a.rerun]) as hidden:  # an .rrd appears only whole
-        a.rerun = [f"{t.kind}:{t.arg}" if t.arg else t.kind for t in hidden]
-        return serve(a, models, options.encoding(a, models))
+    with _RrdFiles([RerunTarget.parse(s) for s in a.rerun]) as files:  # an .rrd appears only whole
+        a.rerun = [f"{t.kind}:{t.arg}" if t.arg else t.kind for t in files.targets]
+        return serve(a, models, options.encoding(a, models), files.finish)
 
 
 def _placement(p: argparse.ArgumentParser) -> None:

@@ -816,6 +816,8 @@ class _Outputs:
         self.session = session
         self.publishers = self.writer = self.sink = self.ros2 = self.foxglove = None
         self.record_error: Exception | None = None  # why --record stopped, if it did
+        self.viewer_error: Exception | None = None  # why the --rerun viewers did not take the data
+        self._viewers: list = []
         if getattr(a, "foxglove", None):  # first: a port in use fails before any file is created
             from .foxglove_sink import FoxgloveSink
 
@@ -838,12 +840,13 @@ class _Outputs:
             except OSError as err:
                 raise OutputError(f"{a.record}: cannot write ({err.strerror or err})") from None
         if a.rerun:
-            from .rerun_sink import RerunSink, RerunTarget
+            from .rerun_sink import RerunSink, RerunTarget, viewer_targets
 
             targets = [RerunTarget.parse(s) for s in a.rerun]
             if any(t.kind == "serve-web" for t in targets):
                 raise UsageError("analyze --rerun takes save:, connect: or spawn (serve-web is review's)")
             self.sink = RerunSink.live(targets, f"analyze-{int(time.time())}", classifier_behaviors)
+            self._viewers = viewer_targets(targets)
         self.record_input = self.keep if self.writer is not None or self.foxglove is not None else None
 
     def emit(self, robot: str, stream: str, data: bytes, log_time: int, attachment=None) -> None:
@@ -906,10 +909,16 @@ class _Outputs:
         for part in (self.sink, self.ros2, self.foxglove, self.publishers):
             if part is not None:
                 part.close()
+        if self._viewers and (why := self.sink.errors.get("flush")):
+            from .rerun_sink import undelivered
+
+            self.viewer_error = undelivered(self._viewers, why)
 
 
-def serve(a, models: dict | None, encoding) -> int:
-    """``pagstream analyze``: live from zenoh, or from ``--mcap`` recordings; prints the counters."""
+def serve(a, models: dict | None, encoding, outputs_done: Callable[[], None] | None = None) -> int:
+    """``pagstream analyze``: live from zenoh, or from ``--mcap`` recordings; prints the counters.
+    ``outputs_done`` is called once every output is closed and the stats printed, before the exit's
+    error if there is one (the ``--rerun save:`` files then take their names: they are whole)."""
     from pagstream.recorders.commands import stop_event
     from pagstream.recorders.zenoh_io import close_session
 
@@ -953,12 +962,12 @@ def serve(a, models: dict | None, encoding) -> int:
     finally:
         if session is not None:
             close_session(session)
-    return _report(a, an, out, group, read_all)
+    return _report(a, an, out, group, read_all, outputs_done)
 
 
-def _report(a, an: Analyzer, out: _Outputs, group, read_all: bool) -> int:
-    """The stats as JSON on stdout, then the exit: the error that stopped the run or the recording
-    (exit 2), an interrupted ``--mcap`` (130), rmw_zenoh's sequence gaps (3)."""
+def _report(a, an: Analyzer, out: _Outputs, group, read_all: bool, outputs_done=None) -> int:
+    """The stats as JSON on stdout, then the exit: the error that stopped the run, the recording or
+    the Rerun viewers (exit 2), an interrupted ``--mcap`` (130), rmw_zenoh's sequence gaps (3)."""
     import json
     import sys
 
@@ -968,10 +977,13 @@ def _report(a, an: Analyzer, out: _Outputs, group, read_all: bool) -> int:
     if group is not None:
         stats["group"] = group.stats()
     print(json.dumps({"stats": stats}), file=sys.stdout)
+    if outputs_done is not None:
+        outputs_done()
     if an.error is not None:  # --strict: a robot's first run did not fit the models
         raise an.error
-    if out.record_error is not None:
-        raise out.record_error
+    for err in (out.record_error, out.viewer_error):  # the analysis went on without that output
+        if err is not None:
+            raise err
     if a.mcap and not read_all:
         kept = "; --record was not written (a file already there is kept)" if a.record else ""
         print(f"pagstream: analyze --mcap interrupted: the stats cover the messages read until then{kept}",
@@ -1088,7 +1100,7 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
 
     lock = threading.Lock()  # the intake thread handles samples; ticks run here
 
-    from pagstream.recorders.zenoh_io import analyzer_received_key, analyzer_token_key
+    from pagstream.recorders.zenoh_io import analyzer_received_key, analyzer_token_key, connected
 
     take = group.take if group is not None else None
     zid = str(session.info.zid())
@@ -1103,6 +1115,8 @@ def _serve_zenoh(a, session, an: Analyzer, out: _Outputs, stop, group=None) -> N
     presence = Presence(session, an, group, lock, stop)  # status queryable; a group's view settles first
     token = session.liveliness().declare_token(analyzer_token_key(zid))  # ready: models and kernels are loaded
     print(f"analyzing {what} as {analyzer_token_key(zid)}", file=sys.stderr, flush=True)
+    if a.connect and not connected(session):
+        log.warning("reached no zenoh router or peer at %s yet; zenoh keeps trying", ", ".join(a.connect))
     t_end = None if a.duration is None else time.monotonic() + a.duration
     last_stats = last_flush = last = time.monotonic()
     try:

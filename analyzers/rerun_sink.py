@@ -560,6 +560,22 @@ def open_stream(
 
 SPAWN_PORT = 9876
 """The spawned viewer's gRPC port (Rerun's default: a viewer already there is reused)."""
+DEFAULT_VIEWER = f"rerun+http://127.0.0.1:{SPAWN_PORT}/proxy"
+"""Where ``--rerun connect`` (no URL) and ``spawn`` send: the Rerun SDK's default."""
+
+
+def viewer_targets(targets: Sequence[RerunTarget]) -> list[RerunTarget]:
+    """The targets that are viewers (``connect``, ``spawn``): what they did not take is lost to them."""
+    return [t for t in targets if t.kind in ("connect", "spawn")]
+
+
+def undelivered(viewers: Sequence[RerunTarget], why: str) -> OutputError:
+    """The error for viewers that did not take the data (``why``: the sink's first flush failure)."""
+    names = " and ".join(
+        "the spawned Rerun viewer" if t.kind == "spawn" else f"the Rerun viewer at {t.arg or DEFAULT_VIEWER}"
+        for t in viewers
+    )
+    return OutputError(f"{names} did not get the data: {why} (no viewer listening there, or it went away)")
 
 
 def spawn_viewer(port: int = SPAWN_PORT) -> str:

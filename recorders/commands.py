@@ -535,13 +535,20 @@ def _router_parser(sub, name: str, summary: str) -> None:
 # -- ros2 ------------------------------------------------------------------------------------------
 def ros2(a: argparse.Namespace) -> int:
     from .rmw_zenoh import Graph, session_defaults
-    from .zenoh_io import session_for
+    from .zenoh_io import connected, session_for
 
     session_defaults(a)
     graph = Graph(a.domain)
     with session_for(a) as session:
         graph.load(session, timeout=a.wait)
+        reached = connected(session)
     topics = graph.topics()
+    if not topics and not reached:  # else "no topics" would be a claim about a graph nobody was asked for
+        where = f" at {', '.join(a.connect)}" if a.connect else ""
+        raise PagstreamError(
+            f"ros2 topics: reached no zenoh router or peer{where} in {a.wait:g} s (is the ROS 2 router, "
+            "rmw_zenohd, running?)"
+        )
     if a.json:
         print(json.dumps({"domain": a.domain, "nodes": graph.nodes(), "topics": topics}))
         return 0

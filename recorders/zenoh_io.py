@@ -167,6 +167,12 @@ def close_session(session: zenoh.Session) -> None:
         log.warning("zenoh session: %s (a peer stopped reading; what was queued to it is lost to it)", err)
 
 
+def connected(session: zenoh.Session) -> bool:
+    """Whether the session has reached a zenoh router or peer (a session whose ``connect`` endpoints
+    are all down opens all the same, and zenoh keeps trying them)."""
+    return bool(list(session.info.routers_zid()) or list(session.info.peers_zid()))
+
+
 @contextlib.contextmanager
 def session_for(args, mode: str | None = None, settings: dict | None = None) -> Iterator[zenoh.Session]:
     """``open_session``'s session for a ``with`` block, closed by ``close_session`` at its end."""

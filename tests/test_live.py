@@ -15,7 +15,7 @@ from pagstream.recorders.sources import read_run
 from pagstream.recorders.zenoh_io import reliable_publisher, wait_matching, zenoh_config
 
 from .conftest import RECORDINGS
-from .proc import finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
+from .proc import call, finish, last_json, outputs_by_robot, run, start, topic_counts, wait_line
 
 ROBOTS_AGAIN = 20  # robots replayed again and again into one analyzer, their runs ending together
 FOUR = [
@@ -653,3 +653,13 @@ def test_an_analyzer_stopped_longer_than_idle_does_not_take_its_own_backlog_for_
     assert "state dropped" not in err, err
     totals = last_json(out)["stats"]["totals"]
     assert totals["runs"] == 1 and totals.get("evicted", 0) == 0, totals
+
+
+def test_an_analyzer_that_reaches_nobody_says_so_once_it_is_ready():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    res = call("analyze", "--connect", ep, "--duration", "0.2")
+    assert res.returncode == 0, res.stderr
+    assert f"reached no zenoh router or peer at {ep} yet" in res.stderr
+    with zenoh.open(zenoh_config(listen=[ep])):
+        res = call("analyze", "--connect", ep, "--duration", "0.2")
+    assert res.returncode == 0 and "reached no zenoh router" not in res.stderr, res.stderr

@@ -239,6 +239,18 @@ def test_viewer_that_is_absent_or_vanishes_is_reported_and_the_file_is_still_wri
     assert rows(s, f"{S02}/position/x").num_rows == runs[0].t.size, "the local file is complete"
 
 
+def test_live_analysis_whose_viewer_is_absent_says_so_and_exits_2_after_its_stats(tmp_path, capsys):
+    url = f"rerun+http://127.0.0.1:{free_port()}/proxy"
+    out = tmp_path / "live.rrd"
+    code = main(["analyze", "--mcap", str(REAL_SUCCESS), "--rerun", f"connect:{url}", "--rerun", f"save:{out}"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 2, stderr
+    assert json.loads(stdout.strip().splitlines()[-1])["stats"]["totals"]["runs"] == 1, "the analysis went on"
+    (line,) = [ln for ln in stderr.splitlines() if ln.startswith("pagstream: error:")]
+    assert f"the Rerun viewer at {url} did not get the data" in line
+    assert rows(store(out), "/robots/hiro/position/x").num_rows == read_run(REAL_SUCCESS).t.size, "the file is whole"
+
+
 def test_demo_rrd_carries_the_classifier_annotations(demo_rrd):
     s = store(demo_rrd)
     run = read_run(REAL_SUCCESS)

@@ -24,7 +24,7 @@ from pagstream.cli import main
 from pagstream.recorders import rmw_zenoh as rz
 from pagstream.recorders.sources import read_run
 
-from .proc import finish, last_json, outputs_by_robot, run, start, wait_line
+from .proc import call, finish, last_json, outputs_by_robot, run, start, wait_line
 from .test_ros2 import POSE_STAMPED, SOURCE, STRING, TF_MESSAGE
 
 TS = get_typestore(Stores.LATEST)
@@ -241,6 +241,19 @@ def test_every_pose_type_decodes_and_bad_messages_are_counted_not_raised():
     assert faults == [("cell", "bad cdr"), ("cell", "wrong type")]
     # sequence numbers per topic and GID: 1, 2, 3, 9 on /cell/ee_pose lose 5 (4..8) after the first one seen
     assert src.delivery["cell"] == [7, 5]
+
+
+def test_ros2_topics_tells_an_empty_graph_from_no_router_at_all():
+    from pagstream.recorders.zenoh_io import zenoh_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    alone = call("ros2", "topics", "--connect", ep, "--wait", "0.5")
+    assert alone.returncode == 2
+    assert f"reached no zenoh router or peer at {ep}" in alone.stderr and "no ROS 2 topics seen" not in alone.stdout
+    with zenoh.open(zenoh_config(listen=[ep])):  # a peer with no ROS 2 node behind it
+        empty = call("ros2", "topics", "--connect", ep, "--wait", "0.5")
+    assert empty.returncode == 0, empty.stderr
+    assert "no ROS 2 topics seen in domain 0" in empty.stdout
 
 
 # -- live, end to end ------------------------------------------------------------------------------------
