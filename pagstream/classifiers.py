@@ -552,7 +552,7 @@ class BehaviorTracker(_LinearCache):
             raise InputError(f"features must be 'auto' or one of {known}, not {name!r}")
         return np.concatenate(sets[grammar] + extras[extra])
 
-    def fit(self, sequences: Sequence[tuple[np.ndarray, ...]], labels: Sequence[np.ndarray]):
+    def fit(self, sequences: Sequence[tuple[np.ndarray, ...]], labels: Sequence[np.ndarray], copies=()):
         """``sequences``: (symbols, their times in int ns[, the positions (n, 3) in m of the samples
         that completed them]) per run; ``labels``: the true behavior of
         every symbol (``""`` before the first transition: not learned from). With ``window="auto"``
@@ -561,9 +561,14 @@ class BehaviorTracker(_LinearCache):
         the first of each), and with ``emission_power="auto"`` the one of ``POWERS`` likewise.
         (The one-standard-error rule, tried here, nearly always kept the first candidate on 6
         training runs: 0.7 points lower on average on the other tasks' held-out runs.)"""
-        pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True) if len(lab)]
+        pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True)]
         windows = self.WINDOWS if self.window == "auto" else (int(self.window),)
+        kept = self._window_runs(pairs, windows[0], indexed=True)
+        index = {j: k for k, (j, _) in enumerate(kept)}
         by_window = {w: self._window_runs(pairs, w) for w in windows}
+        extra = [(index[i], (seq, np.asarray(lab))) for i, (seq, lab) in copies if i in index]
+        extra_by = {w: self._window_runs([p for _, p in extra], w, indexed=True) for w in windows}
+        extra_by = {w: [(extra[j][0], r) for j, r in e] for w, e in extra_by.items()}
         runs = by_window[windows[0]]
         if not runs:
             raise InputError("no run has both symbols and transitions to learn behaviors from")
@@ -577,20 +582,26 @@ class BehaviorTracker(_LinearCache):
             (window, chosen), power = candidates[0], powers[0]
             if len(states) > 1 and len(runs) >= 4 and len(candidates) * len(powers) > 1:
                 (window, chosen), power = self._choose(by_window, states, candidates, powers)
+            self.augmented_, power = self._choose_copies(
+                by_window[window], extra_by[window], states, chosen, powers, window, power
+            )
             self.window_, self.features_, self.emission_power_ = window, chosen, power
-            self._fit_runs(by_window[window], states, self._columns(chosen))
+            more = [r for _, r in extra_by[window]] if self.augmented_ else []
+            self._fit_runs(by_window[window] + more, states, self._columns(chosen))
         return self
 
-    def _window_runs(self, pairs, window: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _window_runs(self, pairs, window: int, indexed: bool = False) -> list:
         """(``WindowFeatures`` rows, labels) per run, the symbols before the first transition left
-        out (unknown: not learned from)."""
-        xyz = [seq[2] if len(seq) > 2 else None for seq, _ in pairs]
-        runs = [
-            (window_features(seq[0], seq[1], self.base, window, pos, self.step, self.max_speed), lab)
-            for (seq, lab), pos in zip(pairs, xyz, strict=True)
-        ]
-        runs = [(X[lab != ""], lab[lab != ""]) for X, lab in runs]
-        return [(X, lab) for X, lab in runs if len(lab)]
+        out (unknown: not learned from), runs left with none dropped (``indexed``: (index in
+        ``pairs``, rows and labels))."""
+        out = []
+        for i, (seq, lab) in enumerate(pairs):
+            if not len(lab) or not (lab != "").any():
+                continue
+            pos = seq[2] if len(seq) > 2 else None
+            X = window_features(seq[0], seq[1], self.base, window, pos, self.step, self.max_speed)
+            out.append((i, (X[lab != ""], lab[lab != ""])))
+        return out if indexed else [r for _, r in out]
 
     @property
     def window_size(self) -> int:
@@ -605,7 +616,21 @@ class BehaviorTracker(_LinearCache):
         best = max(candidates, key=lambda c: means[c].max())
         return best, powers[int(np.argmax(means[best]))]
 
-    def _held_out_accuracy(self, runs, states: list[str], name: str, powers=(1.0,), window=None) -> np.ndarray:
+    def _choose_copies(self, runs, extra, states, name: str, powers, window: int, power: float) -> tuple[int, float]:
+        """(copies per run, power): the training copies (``extra``: (index of their run, rows and
+        labels)) are learned from only when the chosen window and feature set then track held-out
+        training runs better (the same folds; a held-out run's copies left out with it)."""
+        if not extra or len(runs) < 4 or len(states) < 2:
+            return 0, power
+        plain = self._held_out_accuracy(runs, states, name, powers, window).mean(axis=0)
+        more = self._held_out_accuracy(runs, states, name, powers, window, extra).mean(axis=0)
+        if more.max() > plain.max():
+            return round(len(extra) / len(runs)), powers[int(np.argmax(more))]
+        return 0, power
+
+    def _held_out_accuracy(
+        self, runs, states: list[str], name: str, powers=(1.0,), window=None, extra=()
+    ) -> np.ndarray:
         """Accuracy of the filtered behavior on held-out runs, per fold (up to 6 folds over runs) and
         emission power (shape (folds, powers)), each symbol weighted by the seconds until the next
         one: the share of the run's time it is right, as frame-wise accuracy counts it (a symbol's
@@ -614,7 +639,7 @@ class BehaviorTracker(_LinearCache):
         since_first = 4 * self.base + 1  # WindowFeatures column: log(1 + seconds since the first symbol)
         folds = min(6, len(runs))
         for fold in range(folds):
-            train = [r for i, r in enumerate(runs) if i % folds != fold]
+            train = [r for i, r in enumerate(runs) if i % folds != fold] + [r for i, r in extra if i % folds != fold]
             test = [r for i, r in enumerate(runs) if i % folds == fold]
             if not {b for _, lab in train for b in lab.tolist()} >= set(states):
                 continue

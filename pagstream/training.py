@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import warnings
 from collections.abc import Iterator, Sequence
@@ -34,6 +35,7 @@ __all__ = [
     "prefix_scores",
     "cv_splitter",
     "GRIDS",
+    "RunAugmenter",
 ]
 
 GRIDS: dict[str, dict[str, list]] = {
@@ -164,14 +166,107 @@ def _search(est, task: str, X, y: np.ndarray, steps) -> tuple[Any, dict[str, Any
     return search.best_estimator_, dict(search.best_params_)
 
 
-def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int) -> None:
+class RunAugmenter:
+    """Extra training copies of labelled runs, each run's ``n_copies`` copies time-warped and scaled
+    the ways held-out runs of one task differ from the training ones: overall speed and its drift
+    within a run, motion scale, dwell lengths (a warped dwell lasts longer or shorter). Seeded and
+    deterministic (one generator per run index and copy), labels carried by time (the transitions
+    warped with the samples), re-encoded at the model's own step.
+
+    Parameters
+    ----------
+    n_copies : int
+        Copies per run (0: none).
+    speed : (float, float)
+        Range of the speed factor (log-uniform, 1 = as recorded): 0.75-1.33, a quarter slower to a
+        third faster, the spread of a robot's runs at one program speed.
+    scale : (float, float)
+        Range of the motion scale about the run's first sample (log-uniform): 0.85-1.15, parts and
+        fixtures of one task that differ by ±15%.
+    knots : int
+        Speed-factor knots over a run, interpolated in log speed (1: one factor for the whole run).
+    random_state : int
+        Seed.
+    """
+
+    def __init__(
+        self,
+        n_copies: int = 2,
+        speed: tuple[float, float] = (0.75, 1.33),
+        scale: tuple[float, float] = (0.85, 1.15),
+        knots: int = 4,
+        random_state: int = 0,
+    ):
+        self.n_copies = n_copies
+        self.speed = speed
+        self.scale = scale
+        self.knots = knots
+        self.random_state = random_state
+
+    def transform(self, runs: Sequence[LabelledRun], encoder: str, base: int, max_speed: float | None):
+        """(index of the run in ``runs``, its copy) for every copy, in run order."""
+        out = []
+        for i, lr in enumerate(runs):
+            for j in range(self.n_copies):
+                rng = np.random.default_rng([self.random_state, i, j])
+                run = self._copy(lr.run, rng, j)
+                out.append(
+                    (i, LabelledRun(run, run.encode(encoder.lower(), base, lr.step, max_speed=max_speed), lr.step))
+                )
+        return out
+
+    def _copy(self, run, rng: np.random.Generator, j: int):
+        """One warped and scaled copy of ``run`` (times ns, positions m)."""
+        lo, hi = np.log(self.speed)
+        t = run.t.astype(float)
+        knots = rng.uniform(lo, hi, max(1, self.knots))
+        at = np.linspace(t[0], t[-1], knots.size) if knots.size > 1 else t[:1]
+        mid = np.r_[t[0], 0.5 * (t[1:] + t[:-1])]
+        f = np.exp(np.interp(mid, at, knots))
+        warped = t[0] + np.cumsum(np.r_[0.0, np.diff(t)] / f)
+        c = float(np.exp(rng.uniform(*np.log(self.scale))))
+        xyz = run.xyz[0] + c * (run.xyz - run.xyz[0])
+        moved = [(int(self._warp(tt, t, warped)), b) for tt, b in run.transitions]
+        return dataclasses.replace(
+            run,
+            run_id=f"{run.run_id}~{j}",
+            t=np.round(warped).astype(np.int64),
+            xyz=xyz,
+            transitions=moved,
+            wrench=None,
+            wrench_t=None,
+        )
+
+    @staticmethod
+    def _warp(tt: float, t: np.ndarray, warped: np.ndarray) -> float:
+        """A time on the warped clock: interpolated inside the run, shifted outside it."""
+        if tt <= t[0]:
+            return tt
+        if tt >= t[-1]:
+            return tt - t[-1] + warped[-1]
+        return float(np.interp(tt, t, warped))
+
+
+DEFAULT_AUGMENTER = RunAugmenter()
+
+
+def _tracker_run(lr: LabelledRun) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """(symbols, times ns, positions m) of a run's grammar and each symbol's true behavior."""
+    g = lr.grammar
+    return (g.symbol, g.time, lr.run.xyz[g.sample]), behavior_at(g.time, lr.run.transitions)
+
+
+def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int, augmenter=None) -> None:
     """The online part of a model: the behavior tracker, or the outcome prefix scorer."""
     if model.task == "behavior":
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
         seqs = [(lr.grammar.symbol, lr.grammar.time, lr.run.xyz[lr.grammar.sample]) for lr in with_t]
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
         speed = model.robot_task.max_speed if model.robot_task is not None else None
-        t = model.tracker = BehaviorTracker(base=base, step=model.step, max_speed=speed).fit(seqs, labels)
+        copies = [] if augmenter is None else augmenter.transform(with_t, model.encoder, base, speed)
+        extra = [(i, _tracker_run(lr)) for i, lr in copies if lr.grammar.symbol.size]
+        t = model.tracker = BehaviorTracker(base=base, step=model.step, max_speed=speed)
+        t.fit(seqs, labels, copies=extra)
         poses = [(lr.run.t, lr.run.xyz, lr.grammar.sample, behavior_at(lr.run.t, lr.run.transitions)) for lr in with_t]
         t.fit_pauses([(*p, lab) for p, lab in zip(poses, labels, strict=True)])
         boundary = "boundary " + ("on" if t.boundary_ is not None else "off")  # what it chose, for train's report
@@ -190,6 +285,7 @@ def fit_task(
     max_speed: float | None = None,
     tune: bool = True,
     progress: bool = False,
+    augmenter: RunAugmenter | None = DEFAULT_AUGMENTER,
 ) -> TaskModel:
     """Fit the model of ``task`` on ``runs`` (encoded with ``step`` metres; ``max_speed`` m/s is the
     jump threshold, chosen from the runs when None); hyper-parameters by cross-validation on these
@@ -234,7 +330,7 @@ def fit_task(
             robot_task=Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed),
         )
         steps.set_postfix_str({"behavior": "the online tracker", "outcome": "the prefix scorer"}.get(task, "done"))
-        _fit_online(model, runs, base)
+        _fit_online(model, runs, base, augmenter)
         steps.update()
     return model
 
