@@ -217,34 +217,31 @@ class RunAugmenter:
 
     def _copy(self, run, rng: np.random.Generator, j: int):
         """One warped and scaled copy of ``run`` (times ns, positions m)."""
-        lo, hi = np.log(self.speed)
-        t = run.t.astype(float)
-        knots = rng.uniform(lo, hi, max(1, self.knots))
-        at = np.linspace(t[0], t[-1], knots.size) if knots.size > 1 else t[:1]
-        mid = np.r_[t[0], 0.5 * (t[1:] + t[:-1])]
-        f = np.exp(np.interp(mid, at, knots))
-        warped = t[0] + np.cumsum(np.r_[0.0, np.diff(t)] / f)
+        t = (run.t - run.t[0]).astype(float)  # relative: absolute ns do not fit a float's 53 bits
+        knots = rng.uniform(*np.log(self.speed), max(1, self.knots))
+        f = np.exp(np.interp(np.r_[0.0, 0.5 * (t[1:] + t[:-1])], np.linspace(0.0, t[-1], knots.size), knots))
+        warped = np.cumsum(np.r_[0.0, np.diff(t)] / f)
         c = float(np.exp(rng.uniform(*np.log(self.scale))))
-        xyz = run.xyz[0] + c * (run.xyz - run.xyz[0])
-        moved = [(int(self._warp(tt, t, warped)), b) for tt, b in run.transitions]
+        moved = [(int(run.t[0]) + self._warp(int(tt - run.t[0]), t, warped), b) for tt, b in run.transitions]
         return dataclasses.replace(
             run,
             run_id=f"{run.run_id}~{j}",
-            t=np.round(warped).astype(np.int64),
-            xyz=xyz,
+            t=run.t[0] + np.round(warped).astype(np.int64),
+            xyz=run.xyz[0] + c * (run.xyz - run.xyz[0]),
             transitions=moved,
             wrench=None,
             wrench_t=None,
         )
 
     @staticmethod
-    def _warp(tt: float, t: np.ndarray, warped: np.ndarray) -> float:
-        """A time on the warped clock: interpolated inside the run, shifted outside it."""
-        if tt <= t[0]:
+    def _warp(tt: int, t: np.ndarray, warped: np.ndarray) -> int:
+        """A time relative to the run's start (ns) on the warped clock: interpolated inside the
+        run, shifted outside it."""
+        if tt <= 0:
             return tt
         if tt >= t[-1]:
-            return tt - t[-1] + warped[-1]
-        return float(np.interp(tt, t, warped))
+            return int(tt - t[-1] + round(warped[-1]))
+        return int(round(float(np.interp(tt, t, warped))))
 
 
 DEFAULT_AUGMENTER = RunAugmenter()
@@ -270,7 +267,10 @@ def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int, augmen
         poses = [(lr.run.t, lr.run.xyz, lr.grammar.sample, behavior_at(lr.run.t, lr.run.transitions)) for lr in with_t]
         t.fit_pauses([(*p, lab) for p, lab in zip(poses, labels, strict=True)])
         boundary = "boundary " + ("on" if t.boundary_ is not None else "off")  # what it chose, for train's report
-        model.params["tracker"] = f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}"
+        copies = f"copies {t.augmented_}" if t.augmented_ else "no copies"
+        model.params["tracker"] = (
+            f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}, {copies}"
+        )
     elif model.task == "outcome":
         model.scorer = _fit_prefix_scorer(runs, base)
 

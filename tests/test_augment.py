@@ -1,0 +1,81 @@
+"""Training copies of a task's runs (``RunAugmenter``): the same copies for a seed, every label
+carried by time in its order, and learned from by the behavior tracker only when its held-out check
+on the training runs says they help."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pagstream.analyzers.evaluate import label_runs, online_metrics
+from pagstream.classifiers import BehaviorTracker
+from pagstream.run import behavior_at
+from pagstream.task import Task
+from pagstream.training import RunAugmenter, _tracker_run, expected_fit_warnings, fit_task
+
+from .tasks import two_phase, welding
+
+
+@pytest.fixture(scope="module")
+def pushes():
+    runs = two_phase(6, 0)
+    task = Task.from_runs(runs)
+    return task, label_runs(runs, "aff", 19, task.step, task.max_speed)
+
+
+def test_copies_are_the_same_for_a_seed_and_keep_every_label_in_order(pushes):
+    task, runs = pushes
+    aug = RunAugmenter(n_copies=2)
+    copies = aug.transform(runs, "AFF", 19, task.max_speed)
+    again = RunAugmenter(n_copies=2).transform(runs, "AFF", 19, task.max_speed)
+    other = RunAugmenter(n_copies=2, random_state=1).transform(runs, "AFF", 19, task.max_speed)
+    assert [i for i, _ in copies] == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5]
+    for (i, c), (_, d), (_, e) in zip(copies, again, other, strict=True):
+        assert (c.run.t == d.run.t).all() and (c.run.xyz == d.run.xyz).all()
+        assert (c.grammar.symbol == d.grammar.symbol).all()
+        assert not (c.run.t == e.run.t).all()
+        src = runs[i].run
+        assert [b for _, b in c.run.transitions] == [b for _, b in src.transitions]
+        # every sample keeps its behavior: labels are carried by time
+        assert (behavior_at(c.run.t, c.run.transitions) == behavior_at(src.t, src.transitions)).all()
+        assert (np.diff(c.run.t) > 0).all()
+        ratio = c.run.duration_s / src.duration_s
+        assert 1 / 1.33 - 1e-6 <= ratio <= 1 / 0.75 + 1e-6
+        d_src, d_copy = src.xyz - src.xyz[0], c.run.xyz - c.run.xyz[0]
+        scale = np.linalg.norm(d_copy, axis=1).max() / np.linalg.norm(d_src, axis=1).max()
+        assert 0.85 <= scale <= 1.15 and np.allclose(d_copy, scale * d_src)
+        assert c.grammar.symbol.size and c.step == runs[i].step
+
+
+def test_a_copy_neither_warped_nor_scaled_is_the_run_itself(pushes):
+    task, runs = pushes
+    same = RunAugmenter(n_copies=1, speed=(1.0, 1.0), scale=(1.0, 1.0)).transform(runs, "AFF", 19, task.max_speed)
+    for (_, c), lr in zip(same, runs, strict=True):
+        assert (c.grammar.symbol == lr.grammar.symbol).all() and (c.grammar.time == lr.grammar.time).all()
+
+
+def test_copies_with_wrong_labels_are_not_learned_from(pushes):
+    task, runs = pushes
+    seqs, labels = zip(*[_tracker_run(lr) for lr in runs], strict=True)
+    swap = {"push": "retract", "retract": "push", "": ""}
+    bad = [(i, (seq, np.array([swap[b] for b in lab]))) for i, (seq, lab) in enumerate(zip(seqs, labels, strict=True))]
+    with expected_fit_warnings():
+        t = BehaviorTracker(step=task.step, max_speed=task.max_speed).fit(seqs, labels, copies=bad)
+    assert t.augmented_ == 0
+
+
+def test_copies_help_a_task_whose_held_out_runs_differ_in_speed_and_scale():
+    runs = welding(12, 0)
+    task = Task.from_runs(runs[:6])
+    train = label_runs(runs[:6], "aff", 19, task.step, task.max_speed)
+    test = label_runs(runs[6:], "aff", 19, task.step, task.max_speed)
+    kw = dict(encoder="AFF", base=19, step=task.step, max_speed=task.max_speed)
+    with expected_fit_warnings():
+        plain = fit_task(train, "behavior", augmenter=None, **kw)
+        more = fit_task(train, "behavior", **kw)
+    assert plain.tracker.augmented_ == 0 and more.tracker.augmented_ == 2
+    assert "copies 2" in more.params["tracker"]
+    before = online_metrics({"behavior": plain}, test)["frame_accuracy_all"]
+    after = online_metrics({"behavior": more}, test)["frame_accuracy_all"]
+    # measured 80.7% -> 85.1% (docs/any-task.md)
+    assert after >= before + 0.03
