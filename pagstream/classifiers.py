@@ -560,15 +560,16 @@ class BehaviorTracker(_LinearCache):
         that track held-out training runs best (up to 6 folds over runs, from 4 runs on; fewer runs:
         the first of each), and with ``emission_power="auto"`` the one of ``POWERS`` likewise.
         (The one-standard-error rule, tried here, nearly always kept the first candidate on 6
-        training runs: 0.7 points lower on average on the other tasks' held-out runs.)"""
+        training runs: 0.7 points lower on average on the other tasks' held-out runs.)
+        ``copies``: (index of a run in ``sequences``, (its sequence, labels)) of that run's
+        warped and scaled training copies (``training.RunAugmenter``), learned from too when they
+        help (``_choose_copies``; ``augmented_``: copies per run, 0 when not)."""
         pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True)]
         windows = self.WINDOWS if self.window == "auto" else (int(self.window),)
         kept = self._window_runs(pairs, windows[0], indexed=True)
         index = {j: k for k, (j, _) in enumerate(kept)}
         by_window = {w: self._window_runs(pairs, w) for w in windows}
         extra = [(index[i], (seq, np.asarray(lab))) for i, (seq, lab) in copies if i in index]
-        extra_by = {w: self._window_runs([p for _, p in extra], w, indexed=True) for w in windows}
-        extra_by = {w: [(extra[j][0], r) for j, r in e] for w, e in extra_by.items()}
         runs = by_window[windows[0]]
         if not runs:
             raise InputError("no run has both symbols and transitions to learn behaviors from")
@@ -579,14 +580,13 @@ class BehaviorTracker(_LinearCache):
         candidates = [(w, name) for w in windows for name in sets]
         powers = self.POWERS if self.emission_power == "auto" else (float(self.emission_power),)
         with threadpool_limits(1):  # small dense fits: threads only contend (100x slower on a busy machine)
-            (window, chosen), power = candidates[0], powers[0]
+            (window, chosen), power, score = candidates[0], powers[0], None
             if len(states) > 1 and len(runs) >= 4 and len(candidates) * len(powers) > 1:
-                (window, chosen), power = self._choose(by_window, states, candidates, powers)
-            self.augmented_, power = self._choose_copies(
-                by_window[window], extra_by[window], states, chosen, powers, window, power
-            )
+                (window, chosen), power, score = self._choose(by_window, states, candidates, powers)
+            more = [(extra[j][0], r) for j, r in self._window_runs([p for _, p in extra], window, indexed=True)]
+            self.augmented_ = self._choose_copies(by_window[window], more, states, (chosen, window), power, score)
             self.window_, self.features_, self.emission_power_ = window, chosen, power
-            more = [r for _, r in extra_by[window]] if self.augmented_ else []
+            more = [r for _, r in more] if self.augmented_ else []
             self._fit_runs(by_window[window] + more, states, self._columns(chosen))
         return self
 
@@ -608,25 +608,27 @@ class BehaviorTracker(_LinearCache):
         """The window (symbols) the fitted tracker's features use."""
         return int(getattr(self, "window_", self.window))  # (models saved before the choice: ``window``)
 
-    def _choose(self, by_window, states: list[str], candidates, powers) -> tuple[tuple[int, str], float]:
+    def _choose(self, by_window, states: list[str], candidates, powers) -> tuple[tuple[int, str], float, float]:
         """The (window, feature set) of ``candidates`` and the power of ``powers`` whose filtered
-        behavior tracks held-out training runs best (mean over folds; the first on ties)."""
+        behavior tracks held-out training runs best (mean over folds; the first on ties), and its score."""
         scores = {c: self._held_out_accuracy(by_window[c[0]], states, c[1], powers, c[0]) for c in candidates}
         means = {c: f.mean(axis=0) if f.size else np.full(len(powers), -1.0) for c, f in scores.items()}
         best = max(candidates, key=lambda c: means[c].max())
-        return best, powers[int(np.argmax(means[best]))]
+        return best, powers[int(np.argmax(means[best]))], float(means[best].max())
 
-    def _choose_copies(self, runs, extra, states, name: str, powers, window: int, power: float) -> tuple[int, float]:
-        """(copies per run, power): the training copies (``extra``: (index of their run, rows and
-        labels)) are learned from only when the chosen window and feature set then track held-out
-        training runs better (the same folds; a held-out run's copies left out with it)."""
+    def _choose_copies(self, runs, extra, states, chosen, power: float, score: float | None) -> int:
+        """Copies per run learned from (0: none): the training copies (``extra``: (index of their
+        run, rows and labels)) are learned from only when the chosen (feature set, window) at the
+        chosen ``power`` then tracks held-out training runs better than ``score`` without them (the
+        same folds; a held-out run's copies left out with it). The power is not chosen again with
+        them: on 6 training runs that choice is noise (two-phase task, seed 0: 93.5% -> 90.5%)."""
         if not extra or len(runs) < 4 or len(states) < 2:
-            return 0, power
-        plain = self._held_out_accuracy(runs, states, name, powers, window).mean(axis=0)
-        more = self._held_out_accuracy(runs, states, name, powers, window, extra).mean(axis=0)
-        if more.max() > plain.max():
-            return round(len(extra) / len(runs)), powers[int(np.argmax(more))]
-        return 0, power
+            return 0
+        name, window = chosen
+        if score is None:
+            score = float(self._held_out_accuracy(runs, states, name, (power,), window).mean())
+        more = self._held_out_accuracy(runs, states, name, (power,), window, extra)
+        return round(len(extra) / len(runs)) if more.size and float(more.mean()) > score else 0
 
     def _held_out_accuracy(
         self, runs, states: list[str], name: str, powers=(1.0,), window=None, extra=()

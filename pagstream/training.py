@@ -191,7 +191,7 @@ class RunAugmenter:
 
     def __init__(
         self,
-        n_copies: int = 2,
+        n_copies: int = 4,
         speed: tuple[float, float] = (0.75, 1.33),
         scale: tuple[float, float] = (0.85, 1.15),
         knots: int = 4,
@@ -247,20 +247,29 @@ class RunAugmenter:
 DEFAULT_AUGMENTER = RunAugmenter()
 
 
+def _copies(runs: Sequence[LabelledRun], augmenter: RunAugmenter | None, encoder: str, base: int, max_speed: float):
+    """``augmenter``'s copies of the runs with transitions and symbols: (index among those, copy)."""
+    if augmenter is None or not augmenter.n_copies:
+        return []
+    return augmenter.transform(
+        [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size], encoder, base, max_speed
+    )
+
+
 def _tracker_run(lr: LabelledRun) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
     """(symbols, times ns, positions m) of a run's grammar and each symbol's true behavior."""
     g = lr.grammar
     return (g.symbol, g.time, lr.run.xyz[g.sample]), behavior_at(g.time, lr.run.transitions)
 
 
-def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int, augmenter=None) -> None:
-    """The online part of a model: the behavior tracker, or the outcome prefix scorer."""
+def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int, copies=()) -> None:
+    """The online part of a model: the behavior tracker (``copies``: (index in the runs with
+    transitions and symbols, copy), offered to it), or the outcome prefix scorer."""
     if model.task == "behavior":
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
         seqs = [(lr.grammar.symbol, lr.grammar.time, lr.run.xyz[lr.grammar.sample]) for lr in with_t]
         labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
         speed = model.robot_task.max_speed if model.robot_task is not None else None
-        copies = [] if augmenter is None else augmenter.transform(with_t, model.encoder, base, speed)
         extra = [(i, _tracker_run(lr)) for i, lr in copies if lr.grammar.symbol.size]
         t = model.tracker = BehaviorTracker(base=base, step=model.step, max_speed=speed)
         t.fit(seqs, labels, copies=extra)
@@ -316,6 +325,11 @@ def fit_task(
         else:
             est.fit(X, y)
             steps.update()
+        robot_task = Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed)
+        copies = _copies(runs, augmenter, encoder, base, robot_task.max_speed) if task == "behavior" else []
+        if copies and len(classes) > 1:  # the segment model learns from the copies' segments too
+            est.fit(*feature_matrix(samples + task_samples([lr for _, lr in copies], task), extras=extras)[:2])
+            params["copies"] = augmenter.n_copies
         model = TaskModel(
             task=task,
             encoder=encoder,
@@ -327,10 +341,10 @@ def fit_task(
             params=params,
             n_samples=len(y),
             data_sha256=data_hash(runs),
-            robot_task=Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed),
+            robot_task=robot_task,
         )
         steps.set_postfix_str({"behavior": "the online tracker", "outcome": "the prefix scorer"}.get(task, "done"))
-        _fit_online(model, runs, base, augmenter)
+        _fit_online(model, runs, base, copies)
         steps.update()
     return model
 

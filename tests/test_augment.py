@@ -73,8 +73,8 @@ def test_copies_help_a_task_whose_held_out_runs_differ_in_speed_and_scale():
     with expected_fit_warnings():
         plain = fit_task(train, "behavior", augmenter=None, **kw)
         more = fit_task(train, "behavior", **kw)
-    assert plain.tracker.augmented_ == 0 and more.tracker.augmented_ == 2
-    assert "copies 2" in more.params["tracker"]
+    assert plain.tracker.augmented_ == 0 and more.tracker.augmented_ == 4
+    assert "copies 4" in more.params["tracker"] and more.params["copies"] == 4 and "copies" not in plain.params
     before = online_metrics({"behavior": plain}, test)["frame_accuracy_all"]
     after = online_metrics({"behavior": more}, test)["frame_accuracy_all"]
     # measured 80.7% -> 85.1% (docs/any-task.md)
