@@ -176,10 +176,12 @@ class RunAugmenter:
     Parameters
     ----------
     n_copies : int
-        Copies per run (0: none).
+        Copies per run (0: none). 4: on seven synthetic tasks 2 and 3 copies gained less (mean
+        online frame-wise 91.5% and 91.7% against 92.1%; 90.3% without), see docs/any-task.md.
     speed : (float, float)
         Range of the speed factor (log-uniform, 1 = as recorded): 0.75-1.33, a quarter slower to a
-        third faster, the spread of a robot's runs at one program speed.
+        third faster, the spread of a robot's runs at one program speed (not tuned: wider ranges,
+        0.6-1.67 with scale 0.75-1.33, helped two tasks and hurt two others).
     scale : (float, float)
         Range of the motion scale about the run's first sample (log-uniform): 0.85-1.15, parts and
         fixtures of one task that differ by ±15%.
@@ -256,6 +258,17 @@ def _copies(runs: Sequence[LabelledRun], augmenter: RunAugmenter | None, encoder
     )
 
 
+def _refit_with_copies(est, samples: list, copies: list) -> dict[str, int]:
+    """Fit the segment model (its hyper-parameters as chosen on the runs alone) on the runs' and
+    their copies' segments; returns ``{"copies": copies per run}`` ({} and no fit without copies).
+    Always when there are copies: its inner CV is over segments, where a held-out segment's copies
+    would leak."""
+    if not copies:
+        return {}
+    est.fit(*feature_matrix(samples + task_samples([lr for _, lr in copies], "behavior"), extras=True)[:2])
+    return {"copies": round(len(copies) / len({i for i, _ in copies}))}
+
+
 def _tracker_run(lr: LabelledRun) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
     """(symbols, times ns, positions m) of a run's grammar and each symbol's true behavior."""
     g = lr.grammar
@@ -299,7 +312,7 @@ def fit_task(
     """Fit the model of ``task`` on ``runs`` (encoded with ``step`` metres; ``max_speed`` m/s is the
     jump threshold, chosen from the runs when None); hyper-parameters by cross-validation on these
     runs only (``progress``: a bar on stderr, on a TTY only: one step per candidate and fold, one for
-    the online part)."""
+    the online part; ``augmenter``: the behavior models' training copies, None for none)."""
     if task not in TASKS:
         raise InputError(f"task must be one of {', '.join(TASKS)}, not {task!r}")
     if task == "kind":
@@ -325,11 +338,6 @@ def fit_task(
         else:
             est.fit(X, y)
             steps.update()
-        robot_task = Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed)
-        copies = _copies(runs, augmenter, encoder, base, robot_task.max_speed) if task == "behavior" else []
-        if copies and len(classes) > 1:  # the segment model learns from the copies' segments too
-            est.fit(*feature_matrix(samples + task_samples([lr for _, lr in copies], task), extras=extras)[:2])
-            params["copies"] = augmenter.n_copies
         model = TaskModel(
             task=task,
             encoder=encoder,
@@ -341,8 +349,10 @@ def fit_task(
             params=params,
             n_samples=len(y),
             data_sha256=data_hash(runs),
-            robot_task=robot_task,
+            robot_task=Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed),
         )
+        copies = _copies(runs, augmenter if task == "behavior" else None, encoder, base, model.robot_task.max_speed)
+        params.update(_refit_with_copies(est, samples, copies) if len(classes) > 1 else {})
         steps.set_postfix_str({"behavior": "the online tracker", "outcome": "the prefix scorer"}.get(task, "done"))
         _fit_online(model, runs, base, copies)
         steps.update()
