@@ -205,7 +205,9 @@ class RunAugmenter:
         self.knots = knots
         self.random_state = random_state
 
-    def transform(self, runs: Sequence[LabelledRun], encoder: str, base: int, max_speed: float | None):
+    def transform(
+        self, runs: Sequence[LabelledRun], encoder: str, base: int, max_speed: float | None
+    ) -> list[tuple[int, LabelledRun]]:
         """(index of the run in ``runs``, its copy) for every copy, in run order."""
         out = []
         for i, lr in enumerate(runs):
@@ -229,11 +231,17 @@ class RunAugmenter:
             run,
             run_id=f"{run.run_id}~{j}",
             t=run.t[0] + np.round(warped).astype(np.int64),
-            xyz=run.xyz[0] + c * (run.xyz - run.xyz[0]),
+            xyz=self._anchor(run.xyz) + c * (run.xyz - self._anchor(run.xyz)),
             transitions=moved,
             wrench=None,
             wrench_t=None,
         )
+
+    @staticmethod
+    def _anchor(xyz: np.ndarray) -> np.ndarray:
+        """Where the run starts (m): its first finite sample (the origin when it has none)."""
+        ok = np.flatnonzero(np.isfinite(xyz).all(axis=1))
+        return xyz[ok[0]] if ok.size else np.zeros(3)
 
     @staticmethod
     def _warp(tt: int, t: np.ndarray, warped: np.ndarray) -> int:

@@ -4,11 +4,14 @@ on the training runs says they help."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from pagstream.analyzers.evaluate import label_runs, online_metrics
 from pagstream.classifiers import BehaviorTracker
+from pagstream.dataset import LabelledRun
 from pagstream.run import behavior_at
 from pagstream.task import Task
 from pagstream.training import RunAugmenter, _tracker_run, expected_fit_warnings, fit_task
@@ -52,6 +55,21 @@ def test_a_copy_neither_warped_nor_scaled_is_the_run_itself(pushes):
     same = RunAugmenter(n_copies=1, speed=(1.0, 1.0), scale=(1.0, 1.0)).transform(runs, "AFF", 19, task.max_speed)
     for (_, c), lr in zip(same, runs, strict=True):
         assert (c.grammar.symbol == lr.grammar.symbol).all() and (c.grammar.time == lr.grammar.time).all()
+
+
+def test_a_run_starting_with_a_nonfinite_sample_is_scaled_about_its_first_finite_one(pushes):
+    task, runs = pushes
+    src = runs[0].run
+    xyz = src.xyz.copy()
+    xyz[0] = np.nan
+    bad = LabelledRun(dataclasses.replace(src, xyz=xyz), runs[0].grammar, runs[0].step)
+    aug = RunAugmenter(n_copies=1)
+    (_, c), (_, ok) = (
+        aug.transform([bad], "AFF", 19, task.max_speed)[0],
+        aug.transform(runs[:1], "AFF", 19, task.max_speed)[0],
+    )
+    assert np.isnan(c.run.xyz[0]).all() and np.isfinite(c.run.xyz[1:]).all()
+    assert c.grammar.symbol.size > 0.9 * ok.grammar.symbol.size
 
 
 def test_copies_with_wrong_labels_are_not_learned_from(pushes):
