@@ -43,9 +43,9 @@ def test_the_tracker_follows_a_cyclic_task_on_held_out_runs(cyclic):
     model, test = cyclic
     on = online_metrics({"behavior": model}, test)
     assert on["runs"] == 6 and on["threshold"] is None
-    # measured 94.1% with the pause rule (README), 91.6% without it (the geometry columns), 89.8% without
-    # them; 85.1% with the plain HMM, whose window classifier jumped through the cycle in the middle of
-    # the long reach and carry arcs
+    # measured 95.2% with the training copies (docs/any-task.md), 94.1% with the pause rule, 91.6%
+    # without it (the geometry columns), 89.8% without them; 85.1% with the plain HMM, whose window
+    # classifier jumped through the cycle in the middle of the long reach and carry arcs
     assert on["frame_accuracy_all"] >= 0.93
     assert model.tracker.boundary_ is not None and model.tracker.emission_power_ in BehaviorTracker.POWERS
 
