@@ -501,6 +501,7 @@ class BehaviorTracker(_LinearCache):
     POWERS = (0.5, 1.0, 2.0)  # the emission powers ``auto`` chooses from, the first on ties
     HOLD = 0.01  # the published behavior leaves the learned transitions only when they hold less than this
     WINDOWS = (12, 8, 4)  # the windows (symbols) ``auto`` chooses from, the first on ties
+    COPIES = (4, 8)  # copies per run the held-out check chooses from (or none), the fewest on ties
     LAYOUT = 3  # version of the WindowFeatures columns; a model with another layout must be retrained
 
     def __init__(
@@ -562,8 +563,9 @@ class BehaviorTracker(_LinearCache):
         (The one-standard-error rule, tried here, nearly always kept the first candidate on 6
         training runs: 0.7 points lower on average on the other tasks' held-out runs.)
         ``copies``: (index of a run in ``sequences``, (its sequence, labels)) of that run's
-        warped and scaled training copies (``training.RunAugmenter``), learned from too when they
-        help (``_choose_copies``; ``augmented_``: copies per run, 0 when not)."""
+        warped and scaled training copies (``training.RunAugmenter``), the first ``COPIES`` of each
+        learned from too when they help (``_choose_copies``; ``augmented_``: copies per run, 0 when
+        not)."""
         pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True)]
         windows = self.WINDOWS if self.window == "auto" else (int(self.window),)
         kept = self._window_runs(pairs, windows[0], indexed=True)
@@ -583,10 +585,10 @@ class BehaviorTracker(_LinearCache):
             (window, chosen), power, score = candidates[0], powers[0], None
             if len(states) > 1 and len(runs) >= 4 and len(candidates) * len(powers) > 1:
                 (window, chosen), power, score = self._choose(by_window, states, candidates, powers)
-            more = [(extra[j][0], r) for j, r in self._window_runs([p for _, p in extra], window, indexed=True)]
+            more = self._copy_rows(extra, window, states)
             self.augmented_ = self._choose_copies(by_window[window], more, states, (chosen, window), power, score)
             self.window_, self.features_, self.emission_power_ = window, chosen, power
-            more = [r for _, r in more] if self.augmented_ else []
+            more = [r for _, k, r in more if k < self.augmented_]
             self._fit_runs(by_window[window] + more, states, self._columns(chosen))
         return self
 
@@ -603,6 +605,18 @@ class BehaviorTracker(_LinearCache):
             out.append((i, (X[lab != ""], lab[lab != ""])))
         return out if indexed else [r for _, r in out]
 
+    def _copy_rows(self, extra, window: int, states: list[str]) -> list:
+        """(index of its run, copy number within the run, (rows, labels)) of each training copy
+        (``extra``: (index of its run, (sequence, labels)), in run order) at ``window``, without
+        the symbols of a behavior the runs have none of (a copy's warp can make a symbol in a rest
+        that made none)."""
+        rank = [sum(i == k for k, _ in extra[:j]) for j, (i, _) in enumerate(extra)]
+        out = []
+        for j, (X, lab) in self._window_runs([p for _, p in extra], window, indexed=True):
+            keep = np.isin(lab, states)
+            out.append((extra[j][0], rank[j], (X[keep], lab[keep])))
+        return out
+
     @property
     def window_size(self) -> int:
         """The window (symbols) the fitted tracker's features use."""
@@ -617,18 +631,23 @@ class BehaviorTracker(_LinearCache):
         return best, powers[int(np.argmax(means[best]))], float(means[best].max())
 
     def _choose_copies(self, runs, extra, states, chosen, power: float, score: float | None) -> int:
-        """Copies per run learned from (0: none): the training copies (``extra``: (index of their
-        run, rows and labels)) are learned from only when the chosen (feature set, window) at the
-        chosen ``power`` then tracks held-out training runs better than ``score`` without them (the
-        same folds; a held-out run's copies left out with it). The power is not chosen again with
+        """Copies per run learned from (0: none): the first of ``COPIES`` (or as many as there are)
+        of the training copies (``extra``: (index of their run, copy number, rows and labels)) are
+        learned from only when the chosen (feature set, window) at the chosen ``power`` then tracks
+        held-out training runs better than ``score`` without them and than fewer copies (the same
+        folds; a held-out run's copies left out with it). The power is not chosen again with
         them: on 6 training runs that choice is noise (two-phase task, seed 0: 93.5% -> 90.5%)."""
         if not extra or len(runs) < 4 or len(states) < 2:
             return 0
         name, window = chosen
         if score is None:
             score = float(self._held_out_accuracy(runs, states, name, (power,), window).mean())
-        more = self._held_out_accuracy(runs, states, name, (power,), window, extra)
-        return round(len(extra) / len(runs)) if more.size and float(more.mean()) > score else 0
+        best = 0
+        for n in sorted({min(c, 1 + max(k for _, k, _ in extra)) for c in self.COPIES}):
+            more = self._held_out_accuracy(runs, states, name, (power,), window, [(i, r) for i, k, r in extra if k < n])
+            if more.size and float(more.mean()) > score:
+                best, score = n, float(more.mean())
+        return best
 
     def _held_out_accuracy(
         self, runs, states: list[str], name: str, powers=(1.0,), window=None, extra=()

@@ -178,6 +178,13 @@ class RunAugmenter:
     n_copies : int
         Copies per run (0: none). 4: on seven synthetic tasks 2 and 3 copies gained less (mean
         online frame-wise 91.5% and 91.7% against 92.1%; 90.3% without), see docs/any-task.md.
+    few_copies : int
+        Copies per run when there are fewer than ``few_runs`` runs (its first ``n_copies`` are the
+        same copies): the behavior tracker chooses among none, ``n_copies`` and these. 8: the
+        drawers on 6 training runs 87.7% -> 90.3% online; on HIRO's 139-run folds the same choice
+        lowered the real failures 87.1% -> 82.9% (docs/any-task.md).
+    few_runs : int
+        That bound (runs).
     speed : (float, float)
         Range of the speed factor (log-uniform, 1 = as recorded): 0.75-1.33, a quarter slower to a
         third faster, the spread of a robot's runs at one program speed (not tuned: wider ranges,
@@ -194,12 +201,16 @@ class RunAugmenter:
     def __init__(
         self,
         n_copies: int = 4,
+        few_copies: int = 8,
+        few_runs: int = 24,
         speed: tuple[float, float] = (0.75, 1.33),
         scale: tuple[float, float] = (0.85, 1.15),
         knots: int = 4,
         random_state: int = 0,
     ):
         self.n_copies = n_copies
+        self.few_copies = few_copies
+        self.few_runs = few_runs
         self.speed = speed
         self.scale = scale
         self.knots = knots
@@ -210,8 +221,9 @@ class RunAugmenter:
     ) -> list[tuple[int, LabelledRun]]:
         """(index of the run in ``runs``, its copy) for every copy, in run order."""
         out = []
+        n = max(self.n_copies, self.few_copies if len(runs) < self.few_runs else 0)
         for i, lr in enumerate(runs):
-            for j in range(self.n_copies):
+            for j in range(n):
                 rng = np.random.default_rng([self.random_state, i, j])
                 run = self._copy(lr.run, rng, j)
                 out.append(
@@ -266,11 +278,23 @@ def _copies(runs: Sequence[LabelledRun], augmenter: RunAugmenter | None, encoder
     )
 
 
-def _refit_with_copies(est, samples: list, copies: list) -> dict[str, int]:
+def _first(copies: list, n: int) -> list:
+    """The first ``n`` copies of each run of ``copies`` ((index of the run, copy), in run order)."""
+    seen: dict[int, int] = {}
+    out = []
+    for i, lr in copies:
+        seen[i] = seen.get(i, 0) + 1
+        if seen[i] <= n:
+            out.append((i, lr))
+    return out
+
+
+def _refit_with_copies(est, samples: list, copies: list, augmenter: RunAugmenter | None) -> dict[str, int]:
     """Fit the segment model (its hyper-parameters as chosen on the runs alone) on the runs' and
-    their copies' segments; returns ``{"copies": copies per run}`` ({} and no fit without copies).
-    Always when there are copies: its inner CV is over segments, where a held-out segment's copies
-    would leak."""
+    their first ``augmenter.n_copies`` copies' segments; returns ``{"copies": copies per run}`` ({}
+    and no fit without copies). Always when there are copies: its inner CV is over segments, where
+    a held-out segment's copies would leak."""
+    copies = _first(copies, augmenter.n_copies) if augmenter is not None else []
     if not copies:
         return {}
     est.fit(*feature_matrix(samples + task_samples([lr for _, lr in copies], "behavior"), extras=True)[:2])
@@ -360,7 +384,7 @@ def fit_task(
             robot_task=Task.from_runs([lr.run for lr in runs], step=step, max_speed=max_speed),
         )
         copies = _copies(runs, augmenter if task == "behavior" else None, encoder, base, model.robot_task.max_speed)
-        params.update(_refit_with_copies(est, samples, copies) if len(classes) > 1 else {})
+        params.update(_refit_with_copies(est, samples, copies, augmenter) if len(classes) > 1 else {})
         steps.set_postfix_str({"behavior": "the online tracker", "outcome": "the prefix scorer"}.get(task, "done"))
         _fit_online(model, runs, base, copies)
         steps.update()

@@ -438,6 +438,45 @@ PHASES: dict[str, tuple[str, ...]] = {  # each task's behaviors, in order of fir
 }
 
 
+def drawers(n_runs: int = 12, seed: int = 0) -> list[Run]:
+    """80 Hz, opening drawers: ``reach`` (a hop to the handle, 10-25 cm), ``grip`` (press in 1-2 cm,
+    then a 0.2-0.6 s dwell), ``pull`` (15-30 cm out, a slight sag), ``let_go`` (back 1-2 cm, then up
+    5-10 cm), 2-3 drawers per run; dwells of 0-0.7 s after half the reaches and pulls. Written as a
+    held-out task after the defaults were set (docs/any-task.md); not in ``TASKS``."""
+    runs = []
+    for i, rng in enumerate(_rngs(seed, n_runs, 1313)):
+        scale, speed = rng.uniform(0.75, 1.25), rng.uniform(0.7, 1.3)
+        b = _RunBuilder(rng, np.array([0.3, 0.2, 0.5]) + rng.uniform(-0.05, 0.05, size=3), 80.0)
+        face = _horizontal(rng.uniform(-0.4, 0.4))  # the cabinet's outward normal
+        for _ in range(int(rng.integers(2, 4))):
+            depth = rng.uniform(0.05, 0.12)
+            target = (face * depth + np.array([0, rng.uniform(-0.1, 0.1), rng.uniform(-0.15, 0.1)])) * scale
+            b.phase("reach").travel(hop(target, rng.uniform(0.01, 0.04)), rng.uniform(0.08, 0.15) * speed)
+            if rng.random() < 0.5:
+                b.dwell(rng.uniform(0.0, 0.7))
+            b.phase("grip").travel(line(-face * rng.uniform(0.01, 0.02) * scale), rng.uniform(0.01, 0.02) * speed)
+            b.dwell(rng.uniform(0.2, 0.6))
+            out = bend(face * rng.uniform(0.15, 0.3) * scale, [0, 0, -1], 0.005 * scale)
+            b.phase("pull").travel(out, rng.uniform(0.06, 0.12) * speed, law=cruise)
+            if rng.random() < 0.5:
+                b.dwell(rng.uniform(0.0, 0.7))
+            b.phase("let_go").travel(line(face * rng.uniform(0.01, 0.02) * scale), rng.uniform(0.02, 0.04) * speed)
+            b.travel(line([0, 0, rng.uniform(0.05, 0.1) * scale]), rng.uniform(0.05, 0.1) * speed)
+        run_id = f"drawer-s{seed}-{i:03d}"
+        meta = _meta(scale, speed, seed)
+        runs.append(
+            b.run(
+                robot="opener",
+                run_id=run_id,
+                source="synthetic_drawers",
+                frame_id="cabinet",
+                tracking_m=2e-4,
+                metadata=meta,
+            )
+        )
+    return runs
+
+
 def welding(n_runs: int = 12, seed: int = 0) -> list[Run]:
     """250 Hz, mm-cm scale: ``align`` (2-3 small slow corrections with dwells) and ``weld`` (a slow
     weaving seam, then a dwell) alternating, 1-3 seams, then ``retreat`` (up and away, never left).

@@ -16,7 +16,7 @@ from pagstream.run import behavior_at
 from pagstream.task import Task
 from pagstream.training import RunAugmenter, _tracker_run, expected_fit_warnings, fit_task
 
-from .tasks import two_phase, welding
+from .tasks import drawers, two_phase, welding
 
 
 @pytest.fixture(scope="module")
@@ -28,10 +28,10 @@ def pushes():
 
 def test_copies_are_the_same_for_a_seed_and_keep_every_label_in_order(pushes):
     task, runs = pushes
-    aug = RunAugmenter(n_copies=2)
+    aug = RunAugmenter(n_copies=2, few_runs=0)
     copies = aug.transform(runs, "AFF", 19, task.max_speed)
-    again = RunAugmenter(n_copies=2).transform(runs, "AFF", 19, task.max_speed)
-    other = RunAugmenter(n_copies=2, random_state=1).transform(runs, "AFF", 19, task.max_speed)
+    again = RunAugmenter(n_copies=2, few_runs=0).transform(runs, "AFF", 19, task.max_speed)
+    other = RunAugmenter(n_copies=2, few_runs=0, random_state=1).transform(runs, "AFF", 19, task.max_speed)
     assert [i for i, _ in copies] == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5]
     for (i, c), (_, d), (_, e) in zip(copies, again, other, strict=True):
         assert (c.run.t == d.run.t).all() and (c.run.xyz == d.run.xyz).all()
@@ -52,7 +52,9 @@ def test_copies_are_the_same_for_a_seed_and_keep_every_label_in_order(pushes):
 
 def test_a_copy_neither_warped_nor_scaled_is_the_run_itself(pushes):
     task, runs = pushes
-    same = RunAugmenter(n_copies=1, speed=(1.0, 1.0), scale=(1.0, 1.0)).transform(runs, "AFF", 19, task.max_speed)
+    same = RunAugmenter(n_copies=1, few_runs=0, speed=(1.0, 1.0), scale=(1.0, 1.0)).transform(
+        runs, "AFF", 19, task.max_speed
+    )
     for (_, c), lr in zip(same, runs, strict=True):
         assert (c.grammar.symbol == lr.grammar.symbol).all() and (c.grammar.time == lr.grammar.time).all()
 
@@ -63,7 +65,7 @@ def test_a_run_starting_with_a_nonfinite_sample_is_scaled_about_its_first_finite
     xyz = src.xyz.copy()
     xyz[0] = np.nan
     bad = LabelledRun(dataclasses.replace(src, xyz=xyz), runs[0].grammar, runs[0].step)
-    aug = RunAugmenter(n_copies=1)
+    aug = RunAugmenter(n_copies=1, few_runs=0)
     (_, c), (_, ok) = (
         aug.transform([bad], "AFF", 19, task.max_speed)[0],
         aug.transform(runs[:1], "AFF", 19, task.max_speed)[0],
@@ -95,5 +97,31 @@ def test_copies_help_a_task_whose_held_out_runs_differ_in_speed_and_scale():
     assert "copies 4" in more.params["tracker"] and more.params["copies"] == 4 and "copies" not in plain.params
     before = online_metrics({"behavior": plain}, test)["frame_accuracy_all"]
     after = online_metrics({"behavior": more}, test)["frame_accuracy_all"]
-    # measured 80.7% -> 85.1% (docs/any-task.md)
+    # measured 80.7% -> 85.7% (docs/any-task.md)
     assert after >= before + 0.03
+
+
+def test_eight_copies_help_a_small_training_set_where_four_did_not():
+    """The drawers (dwells of random length) on 6 training runs: 4 copies per run did not pass the
+    tracker's held-out check on seed 0, 8 do (offered below ``few_runs`` runs) and track the
+    held-out runs better; the segment model learns from the first 4 either way."""
+    runs = drawers(12, 0)
+    task = Task.from_runs(runs[:6])
+    train = label_runs(runs[:6], "aff", 19, task.step, task.max_speed)
+    test = label_runs(runs[6:], "aff", 19, task.step, task.max_speed)
+    kw = dict(encoder="AFF", base=19, step=task.step, max_speed=task.max_speed)
+    with expected_fit_warnings():
+        four = fit_task(train, "behavior", augmenter=RunAugmenter(few_runs=6), **kw)
+        eight = fit_task(train, "behavior", **kw)
+    assert four.tracker.augmented_ == 0 and eight.tracker.augmented_ == 8
+    assert "copies 8" in eight.params["tracker"] and eight.params["copies"] == 4
+    before = online_metrics({"behavior": four}, test)["frame_accuracy_all"]
+    after = online_metrics({"behavior": eight}, test)["frame_accuracy_all"]
+    # measured 85.7% -> 89.6% (docs/any-task.md)
+    assert after >= before + 0.025
+
+
+def test_eight_copies_are_offered_only_to_few_runs(pushes):
+    task, runs = pushes
+    counts = [len(RunAugmenter(few_runs=n).transform(runs, "AFF", 19, task.max_speed)) / len(runs) for n in (6, 7)]
+    assert counts == [4, 8]
