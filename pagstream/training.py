@@ -181,7 +181,7 @@ class RunAugmenter:
     few_copies : int
         Copies per run when there are fewer than ``few_runs`` runs (its first ``n_copies`` are the
         same copies): the behavior tracker chooses among none, ``n_copies`` and these. 8: the
-        drawers on 6 training runs 87.7% -> 90.3% online; on HIRO's 139-run folds the same choice
+        drawers on 6 training runs 87.7% -> 89.5% online; on HIRO's 139-run folds the same choice
         lowered the real failures 87.1% -> 82.9% (docs/any-task.md).
     few_runs : int
         That bound (runs).
