@@ -568,9 +568,9 @@ class BehaviorTracker(_LinearCache):
         not)."""
         pairs = [(seq, np.asarray(lab)) for seq, lab in zip(sequences, labels, strict=True)]
         windows = self.WINDOWS if self.window == "auto" else (int(self.window),)
-        kept = self._window_runs(pairs, windows[0], indexed=True)
-        index = {j: k for k, (j, _) in enumerate(kept)}
-        by_window = {w: self._window_runs(pairs, w) for w in windows}
+        indexed = {w: self._window_runs(pairs, w, indexed=True) for w in windows}
+        by_window = {w: [r for _, r in rows] for w, rows in indexed.items()}
+        index = {j: k for k, (j, _) in enumerate(indexed[windows[0]])}  # the same runs at every window
         extra = [(index[i], (seq, np.asarray(lab))) for i, (seq, lab) in copies if i in index]
         runs = by_window[windows[0]]
         if not runs:
@@ -610,7 +610,11 @@ class BehaviorTracker(_LinearCache):
         (``extra``: (index of its run, (sequence, labels)), in run order) at ``window``, without
         the symbols of a behavior the runs have none of (a copy's warp can make a symbol in a rest
         that made none)."""
-        rank = [sum(i == k for k, _ in extra[:j]) for j, (i, _) in enumerate(extra)]
+        seen: dict[int, int] = {}
+        rank = []
+        for i, _ in extra:
+            rank.append(seen.get(i, 0))
+            seen[i] = rank[-1] + 1
         out = []
         for j, (X, lab) in self._window_runs([p for _, p in extra], window, indexed=True):
             keep = np.isin(lab, states)

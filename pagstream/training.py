@@ -238,12 +238,13 @@ class RunAugmenter:
         f = np.exp(np.interp(np.r_[0.0, 0.5 * (t[1:] + t[:-1])], np.linspace(0.0, t[-1], knots.size), knots))
         warped = np.cumsum(np.r_[0.0, np.diff(t)] / f)
         c = float(np.exp(rng.uniform(*np.log(self.scale))))
+        anchor = self._anchor(run.xyz)
         moved = [(int(run.t[0]) + self._warp(int(tt - run.t[0]), t, warped), b) for tt, b in run.transitions]
         return dataclasses.replace(
             run,
             run_id=f"{run.run_id}~{j}",
             t=run.t[0] + np.round(warped).astype(np.int64),
-            xyz=self._anchor(run.xyz) + c * (run.xyz - self._anchor(run.xyz)),
+            xyz=anchor + c * (run.xyz - anchor),
             transitions=moved,
             wrench=None,
             wrench_t=None,
@@ -312,18 +313,18 @@ def _fit_online(model: TaskModel, runs: Sequence[LabelledRun], base: int, copies
     transitions and symbols, copy), offered to it), or the outcome prefix scorer."""
     if model.task == "behavior":
         with_t = [lr for lr in runs if lr.run.transitions and lr.grammar.symbol.size]
-        seqs = [(lr.grammar.symbol, lr.grammar.time, lr.run.xyz[lr.grammar.sample]) for lr in with_t]
-        labels = [behavior_at(lr.grammar.time, lr.run.transitions) for lr in with_t]
+        pairs = [_tracker_run(lr) for lr in with_t]
+        labels = [lab for _, lab in pairs]
         speed = model.robot_task.max_speed if model.robot_task is not None else None
         extra = [(i, _tracker_run(lr)) for i, lr in copies if lr.grammar.symbol.size]
         t = model.tracker = BehaviorTracker(base=base, step=model.step, max_speed=speed)
-        t.fit(seqs, labels, copies=extra)
+        t.fit([seq for seq, _ in pairs], labels, copies=extra)
         poses = [(lr.run.t, lr.run.xyz, lr.grammar.sample, behavior_at(lr.run.t, lr.run.transitions)) for lr in with_t]
         t.fit_pauses([(*p, lab) for p, lab in zip(poses, labels, strict=True)])
         boundary = "boundary " + ("on" if t.boundary_ is not None else "off")  # what it chose, for train's report
-        copies = f"copies {t.augmented_}" if t.augmented_ else "no copies"
+        taken = f"copies {t.augmented_}" if t.augmented_ else "no copies"
         model.params["tracker"] = (
-            f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}, {copies}"
+            f"window {t.window_size}, {t.features_}, power {t.emission_power_:g}, {boundary}, {taken}"
         )
     elif model.task == "outcome":
         model.scorer = _fit_prefix_scorer(runs, base)
