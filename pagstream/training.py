@@ -226,17 +226,22 @@ class RunAugmenter:
             for j in range(n):
                 rng = np.random.default_rng([self.random_state, i, j])
                 run = self._copy(lr.run, rng, j)
+                if run is None:
+                    continue
                 out.append(
                     (i, LabelledRun(run, run.encode(encoder.lower(), base, lr.step, max_speed=max_speed), lr.step))
                 )
         return out
 
     def _copy(self, run, rng: np.random.Generator, j: int):
-        """One warped and scaled copy of ``run`` (times ns, positions m)."""
+        """One warped and scaled copy of ``run`` (times ns, positions m); None when its slowed-down
+        clock would pass the end of int64 ns (a run stamped centuries long: no copy, not a wrapped one)."""
         t = (run.t - run.t[0]).astype(float)  # relative: absolute ns do not fit a float's 53 bits
         knots = rng.uniform(*np.log(self.speed), max(1, self.knots))
         f = np.exp(np.interp(np.r_[0.0, 0.5 * (t[1:] + t[:-1])], np.linspace(0.0, t[-1], knots.size), knots))
         warped = np.cumsum(np.r_[0.0, np.diff(t)] / f)
+        if float(run.t[0]) + warped.max() >= 2.0**63 - 2.0**20:
+            return None
         c = float(np.exp(rng.uniform(*np.log(self.scale))))
         anchor = self._anchor(run.xyz)
         moved = [(int(run.t[0]) + self._warp(int(tt - run.t[0]), t, warped), b) for tt, b in run.transitions]

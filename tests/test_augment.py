@@ -74,6 +74,18 @@ def test_a_run_starting_with_a_nonfinite_sample_is_scaled_about_its_first_finite
     assert c.grammar.symbol.size > 0.9 * ok.grammar.symbol.size
 
 
+def test_a_run_stamped_near_the_end_of_int64_gets_no_copy_with_a_wrapped_clock(pushes):
+    task, runs = pushes
+    src = runs[0].run
+    t = src.t.copy()
+    t[-1] = 9_000_000_000_000_000_000  # ~230 years after the others: slowed down, it would pass 2**63 ns
+    late = LabelledRun(dataclasses.replace(src, t=t), runs[0].grammar, runs[0].step)
+    copies = RunAugmenter(n_copies=8, few_runs=0).transform([late], "AFF", 19, task.max_speed)
+    assert 0 < len(copies) < 8, "the copies that fit are made, the others are not"
+    for _, c in copies:
+        assert (np.diff(c.run.t) > 0).all(), "no copy wraps past 2**63 ns into negative times"
+
+
 def test_copies_with_wrong_labels_are_not_learned_from(pushes):
     task, runs = pushes
     seqs, labels = zip(*[_tracker_run(lr) for lr in runs], strict=True)
