@@ -7,38 +7,62 @@ and ``pagstream.analyzers`` (what drives the pipeline: live analysis, review, ev
 nothing here imports them, nor zenoh, mcap or rerun.
 """
 
-from .dcc import alpha as alpha
-from .dcc import base_size as base_size
-from .dcc import dcc_base as dcc_base
-from .dcc import dcc_names as dcc_names
-from .encoders import DEFAULT_MAX_JUMP as DEFAULT_MAX_JUMP
-from .encoders import DEFAULT_STEP as DEFAULT_STEP
-from .encoders import AffEncoder as AffEncoder
-from .encoders import FfEncoder as FfEncoder
-from .encoders import Grammar as Grammar
-from .encoders import encode as encode
-from .encoders import frenet_frames as frenet_frames
-from .encoders import make_encoder as make_encoder
-from .errors import DecodeError as DecodeError
-from .errors import EncodingError as EncodingError
-from .errors import InputError as InputError
-from .errors import ModelError as ModelError
-from .errors import OutputError as OutputError
-from .errors import PagstreamError as PagstreamError
-from .errors import UsageError as UsageError
-from .pipeline import Event as Event
-from .pipeline import Fault as Fault
-from .pipeline import RobotPipeline as RobotPipeline
-from .records import Annotation as Annotation
-from .records import Outcome as Outcome
-from .records import Pose as Pose
-from .records import PoseBatch as PoseBatch
-from .records import Symbol as Symbol
-from .records import Transition as Transition
-from .records import Wrench as Wrench
-from .run import Run as Run
-from .run import behavior_at as behavior_at
-from .run import quaternion_from_rpy as quaternion_from_rpy
-from .run import segment_grammar as segment_grammar
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
+
+_EXPORTS: dict[str, str] = {
+    "alpha": "dcc",
+    "base_size": "dcc",
+    "dcc_base": "dcc",
+    "dcc_names": "dcc",
+    "DEFAULT_MAX_JUMP": "encoders",
+    "DEFAULT_STEP": "encoders",
+    "AffEncoder": "encoders",
+    "FfEncoder": "encoders",
+    "Grammar": "encoders",
+    "encode": "encoders",
+    "frenet_frames": "encoders",
+    "make_encoder": "encoders",
+    "DecodeError": "errors",
+    "EncodingError": "errors",
+    "InputError": "errors",
+    "ModelError": "errors",
+    "OutputError": "errors",
+    "PagstreamError": "errors",
+    "UsageError": "errors",
+    "Event": "pipeline",
+    "Fault": "pipeline",
+    "RobotPipeline": "pipeline",
+    "Annotation": "records",
+    "Outcome": "records",
+    "Pose": "records",
+    "PoseBatch": "records",
+    "Symbol": "records",
+    "Transition": "records",
+    "Wrench": "records",
+    "Run": "run",
+    "behavior_at": "run",
+    "quaternion_from_rpy": "run",
+    "segment_grammar": "run",
+}
+"""Public name -> the module of this package that defines it, imported on first use: ``import
+pagstream.cli`` (the executable) loads no numpy, so a Ctrl-C while it starts is handled as one."""
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

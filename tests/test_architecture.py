@@ -78,6 +78,16 @@ def test_import_pagstream_and_help_load_no_adapter_library():
     assert _modules_after(help_code) == []
 
 
+def test_the_executable_starts_inside_its_own_interrupt_handling():
+    # what loads before cli.main's try (a Ctrl-C there would be a traceback) is a few ms: no numpy
+    probe = "import sys, pagstream.cli\nprint('numpy' in sys.modules, 'pagstream.encoders' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, cwd="/")
+    assert r.stdout.split() == ["False", "False"], r.stderr
+    import pagstream
+
+    assert pagstream.AffEncoder.__module__ == "pagstream.encoders" and "Pose" in dir(pagstream)
+
+
 def test_a_command_imports_only_what_it_uses():
     code = "from pagstream.cli import main\ntry:\n    main(['{}', '--help'])\nexcept SystemExit:\n    pass"
     assert "zenoh" not in _modules_after(code.format("review"))
