@@ -154,6 +154,7 @@ def test_a_second_signal_ends_the_process_while_the_main_thread_waits_inside_a_l
     proc = subprocess.Popen([sys.executable, "-c", STUCK], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         assert read_line(proc, 30) == "waiting"
+        time.sleep(0.3)  # inside the sleep: a signal before it would run the Python handler there
         proc.send_signal(signal.SIGINT)
         time.sleep(0.3)
         assert proc.poll() is None  # the first only asks it to stop
