@@ -54,6 +54,9 @@ BURST = 512
 """Most samples handed to ``Analyzer.handle_many`` at once (bounds the latency one burst adds)."""
 GATHER_S = 0.0005
 """Seconds the intake waits for more samples when a wake-up finds only a few (``zenoh_io.drain``)."""
+ONE_BY_ONE = 4
+"""Most poses of one robot in a burst that go through the pipeline one at a time (``push_one``): below
+this many, one call per pose costs less than packing them into arrays (``push_poses``)."""
 MAX_LATER = 128
 """Most symbols whose annotations may wait (``defer_annotations``) before ``handle_many`` makes them."""
 FIT_MAX_POSES = 20_000
@@ -387,13 +390,8 @@ class Analyzer:
         try:
             p = self.robots.get(robot) or self._pipeline(robot)
             n = len(poses)
-            if n == 1:
-                pose, self._attachment, log_time = poses[0]
-                events = p.push_one(pose, log_time)
-                if p.watched:
-                    self._note_watched(robot, p, log_time)
-                if len(events) > 1 or self.sink is not None or events[0].record is not pose:
-                    self._send(robot, events, log_time)  # not just the pose, accepted, that nothing logs
+            if n <= ONE_BY_ONE:
+                self._push_each(robot, p, poses)
                 return
             events = p.push_poses([q for q, _, _ in poses], poses[0][2])
             if p.watched:
@@ -417,6 +415,19 @@ class Analyzer:
             self._send_refused(robot, poses, events)
         except Exception as err:  # a live analyzer never dies on a bad message
             self.fault(robot, "internal error", f"{type(err).__name__}: {err}", len(poses))
+
+    def _push_each(self, robot: str, p: RobotPipeline, poses: list) -> None:
+        """``_push_poses`` of a few poses: one ``RobotPipeline.push_one`` each (the receive clock of
+        the first, as ``push_poses`` takes it), each pose's events sent with its send and log time."""
+        received, sink = poses[0][2], self.sink
+        for pose, att, log_time in poses:
+            events = p.push_one(pose, received)
+            if len(events) > 1 or sink is not None or events[0].record is not pose:
+                self._attachment = att
+                self._send(robot, events, log_time)  # not just the pose, accepted, that nothing logs
+        if p.watched:
+            _, self._attachment, log_time = poses[-1]
+            self._note_watched(robot, p, log_time)
 
     def _send_refused(self, robot: str, poses: list, events: list[Event]) -> None:
         """``_push_poses``' events when some of the poses were refused: the accepted poses' own events

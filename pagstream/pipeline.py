@@ -76,6 +76,9 @@ class Event(NamedTuple):
     record: Any
 
 
+_event = tuple.__new__  # Event(...) without NamedTuple's Python-level __new__: _event(Event, (sample, record))
+
+
 class RobotPipeline:
     """One robot's run: streaming encoder, optional rolling classifier, pose checks.
 
@@ -143,6 +146,9 @@ class RobotPipeline:
         self.defer = defer_annotations and classifier is not None
         self._deferred: list = []  # grammars whose annotations are still to make (``defer``)
         self._one = (np.empty(1, np.int64), np.empty((1, 3)))  # one pose's time and position (``push_one``)
+        row = bytearray(POSE_ROW.size)  # one pose packed as the kind queues it, and views of its columns
+        block = np.frombuffer(row, np.float64).reshape(1, 8)
+        self._row = (row, block.view(np.int64)[:, 0], block[:, 1:4])
         self._wait = getattr(classifier, "pause_wait_ns", None)  # ns: poses the classifier's pause rule watches
         self._sym_t: int | None = None  # the run's latest symbol time (ns), for the pause rule
         self._ann: Annotation | None = None  # the latest annotation, for the pause rule's
@@ -211,18 +217,27 @@ class RobotPipeline:
         sample = self._sample
         self._sample = sample + 1
         self.poses += 1
-        if self.kind is not None:  # kind hook
-            self.kind.push_one(t, xyz, pose.quat)
-        t1, x1 = self._one
-        t1[0] = t
-        x1[0] = xyz
+        row, t1, x1 = self._row
+        try:  # one packed row: the kind queues it as it is, the encoder reads its time and position columns
+            POSE_ROW.pack_into(row, 0, t, x, y, z, *pose.quat)
+        except (struct.error, TypeError):  # not plain numbers: the kind's conversion (or refusal) of them
+            if self.kind is not None:  # kind hook
+                self.kind.push_one(t, xyz, pose.quat)
+            t1, x1 = self._one
+            t1[0] = t
+            x1[0] = xyz
+        else:
+            if self.kind is not None:  # kind hook
+                self.kind.push_rows(row)
         g = self._enc.push(t1, x1)
         if not g.symbol.size:
-            return [Event(sample, pose)] if self._wait is None else [Event(sample, pose), *self._pause(t, xyz, sample)]
+            if self._wait is None:
+                return [_event(Event, (sample, pose))]
+            return [_event(Event, (sample, pose)), *self._pause(t, xyz, sample)]
         if self._wait is not None:
             self._sym_t = t
         pos = x1[g.sample - sample] if self.classifier is not None else None  # a copy
-        return [Event(sample, pose), *self._symbols(g, pos)]
+        return [_event(Event, (sample, pose)), *self._symbols(g, pos)]
 
     def _plain(self, poses: Sequence[Pose], received_ns: int | None) -> int | None:
         """The latest time (ns) of ``poses`` when every one is plainly acceptable, else None."""
@@ -248,7 +263,7 @@ class RobotPipeline:
         first = self._sample
         self._sample += n
         self.poses += n
-        out = [Event(first + k, p) for k, p in enumerate(poses)]
+        out = [_event(Event, (first + k, p)) for k, p in enumerate(poses)]
         try:  # one packed row per pose, as the kind queues them: the encoder reads column views
             rows = bytearray(b"".join([POSE_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses]))
         except (struct.error, TypeError):  # not plain numbers: numpy converts (or refuses) them
@@ -428,10 +443,10 @@ class RobotPipeline:
         if anns:
             self._ann = anns[-1]
         for k, (s, t, sample) in enumerate(zip(g.symbol.tolist(), g.time.tolist(), samples, strict=True)):
-            out.append(Event(sample, Symbol(t, self.symbols, s, self._name, self.base)))
+            out.append(_event(Event, (sample, Symbol(t, self.symbols, s, self._name, self.base))))
             self.symbols += 1
             if anns is not None:
-                out.append(Event(sample, anns[k]))
+                out.append(_event(Event, (sample, anns[k])))
         return out
 
     def _annotate(self, g, pos, samples: list[int]) -> list:
@@ -452,7 +467,7 @@ class RobotPipeline:
                 continue
             samples = g.sample.tolist()
             anns = self._annotate(g, pos, samples)
-            out += [Event(s, a) for s, a in zip(samples, anns, strict=True)]
+            out += [_event(Event, (s, a)) for s, a in zip(samples, anns, strict=True)]
             self._ann = anns[-1] if anns else self._ann
         return out
 
