@@ -940,6 +940,9 @@ def run_features(
 _WRENCH_ROW = struct.Struct("<6d")
 MAX_WRENCH_QUEUED = 256
 """Wrench samples a tracker holds before it integrates them (they are needed only at an evaluation)."""
+MAX_POSES_QUEUED = 256
+"""Poses a tracker holds before it integrates those its annotations reached (they too are needed only at an
+evaluation, at first contact and at the run's end; integrating them in larger blocks gives the same state)."""
 
 
 class KindTracker:
@@ -1072,7 +1075,7 @@ class KindTracker:
                     self._evaluate()
                     self._next = t + int(self.every_s * 1e9)
             out.append(replace(a, kind=self.kind, kind_scores=dict(self.scores)) if self.kind else a)
-        if upto is not None:
+        if upto is not None and len(self._queue) >= MAX_POSES_QUEUED * POSE_ROW.size:
             self._integrate(upto)
         return out
 
