@@ -211,7 +211,7 @@ class Analyzer:
         now = time.monotonic() if now is None else now
         wall = None
         pending: dict[str, list] = {}  # robot -> [(Pose, attachment, log_time)]
-        counted: dict[str, tuple[str, list]] = {}  # key -> (robot, its attachments in order)
+        counted: dict[str, list] = {}  # key -> [robot, its attachments in order ...]
         routes, seen, parsers = self._routes, self._seen, self._parsers if self.record is None else {}
         skip_wrench = self.sink is None and not self._kind_reads_wrench  # checked and counted only
         check_wrench = rec.Wrench.check_bytes if skip_wrench and self.record is None else None
@@ -227,9 +227,9 @@ class Analyzer:
                     att = att.to_bytes() if hasattr(att, "to_bytes") else bytes(att)
                 c = counted.get(key)
                 if c is None:
-                    counted[key] = (robot, [att])
+                    counted[key] = [robot, att]
                 else:
-                    c[1].append(att)
+                    c.append(att)
             seen[robot] = now
             if check_wrench is not None and stream == "wrench" and check_wrench(data):
                 continue  # well-formed, and nothing reads it: counted above, no record made
@@ -328,23 +328,25 @@ class Analyzer:
                 self._robot_keys.setdefault(robot, []).append(key)
         return route
 
-    def _count_burst(self, counted: dict[str, tuple[str, list]], now: float) -> None:
-        """Count the sequenced messages of one ``handle_many`` call (``counted``: key -> robot and its
-        messages' attachments, in order): a key whose numbers simply continue (one sender, no gap,
-        the usual case) in one step; any other through ``_count`` one by one."""
+    def _count_burst(self, counted: dict[str, list], now: float) -> None:
+        """Count the sequenced messages of one ``handle_many`` call (``counted``: key -> ``[robot, its
+        messages' attachments in order ...]``): a key whose numbers simply continue (one sender, no
+        gap, the usual case) in one step; any other through ``_count`` one by one."""
         ledger, delivery = self._ledger, self.delivery
-        for key, (robot, atts) in counted.items():
-            n = len(atts)
+        for key, c in counted.items():
+            robot = c[0]
             e, d = ledger.get(key), delivery.get(robot)
+            if len(c) == 2 and e is not None and d is not None and len(c[1]) == 24:  # one message (a paced stream)
+                _, seq, snd = _SEQ.unpack(c[1])
+                if seq == e[1] and snd == e[0]:
+                    ledger[key] = (snd, seq + 1, e[2] + 1, e[3], now)
+                    d[0] += 1
+                else:
+                    self._count(robot, key, seq, snd, now)
+                continue
+            atts = c[1:]
+            n = len(atts)
             if e is not None and d is not None:
-                if n == 1 and len(atts[0]) == 24:  # one message on this key (a paced stream)
-                    _, seq, snd = _SEQ.unpack(atts[0])
-                    if seq == e[1] and snd == e[0]:
-                        ledger[key] = (snd, seq + 1, e[2] + 1, e[3], now)
-                        d[0] += 1
-                    else:
-                        self._count(robot, key, seq, snd, now)
-                    continue
                 blob = b"".join(atts)
                 if len(blob) == 24 * n:
                     sender, expected = e[0], e[1]
@@ -1083,16 +1085,23 @@ def _taker(
     known = declared.keys if declared is not None else None
 
     def on_burst(samples: list) -> None:
+        if take is None:  # every sample's key, payload and attachment in one pass
+            msgs = [
+                (str(s.key_expr), s.payload.to_bytes(), None, None if (a := s.attachment) is None else a.to_bytes())
+                for s in samples
+            ]
+            if known is not None:
+                for m in msgs:
+                    if m[0] not in known:
+                        declared.add(m[0])
+            with lock:
+                an.handle_many(msgs)
+            return
         keys = [str(s.key_expr) for s in samples]
         if known is not None:
             for key in keys:
                 if key not in known:
                     declared.add(key)
-        if take is None:
-            msgs = [(k, s.payload.to_bytes(), None, _bytes(s.attachment)) for k, s in zip(keys, samples, strict=True)]
-            with lock:
-                an.handle_many(msgs)
-            return
         with lock:
             now = time.monotonic()
             mine = [(k, s) for k, s in zip(keys, samples, strict=True) if take(k, now)]

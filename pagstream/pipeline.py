@@ -461,6 +461,8 @@ class RobotPipeline:
         deferred, self._deferred = self._deferred, []
         self.watched.clear()
         self._unannotated = False
+        if len(deferred) > 1 and self._wait is None:  # grammars only (no pause rule): one classifier call
+            deferred = [_joined(deferred)]
         for g, pos in deferred:
             if g is None:  # a pose the pause rule watches (``_watched``)
                 out += self._at_pose(*pos)
@@ -529,6 +531,13 @@ class RunResult:
     annotation_sample: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     final: Annotation | None = None
     faults: dict[str, int] = field(default_factory=dict)
+
+
+def _joined(deferred: list) -> tuple[Grammar, np.ndarray]:
+    """Deferred ``(grammar, positions)`` chunks as one: the classifier and the kind tracker give the
+    same annotations for any chunking of a run's symbols, and one call costs less than several."""
+    cat = np.concatenate
+    return Grammar(*(cat([g[k] for g, _ in deferred]) for k in range(3))), cat([pos for _, pos in deferred])
 
 
 def collect(events: list[Event]) -> RunResult:

@@ -228,9 +228,15 @@ def _schema(title: str, description: str, properties: dict, required: list[str])
 
 
 # -- typed wire decoding (the well-formed case of the hot streams) ------------------------------
+_MAX_SEC = 9_000_000_000  # the typed path's bound; later seconds take the full check (int64 ns)
+
+
 class _Stamp(msgspec.Struct, gc=False):
-    sec: int
-    nsec: int
+    """A timestamp the typed path takes: anything out of these bounds is a ValidationError, which
+    sends the message to the full check (``from_json``), as any other surprise does."""
+
+    sec: Annotated[int, msgspec.Meta(ge=0, lt=_MAX_SEC)]
+    nsec: Annotated[int, msgspec.Meta(ge=0, lt=1_000_000_000)]
 
 
 class _Vec3(msgspec.Struct, gc=False):
@@ -283,7 +289,6 @@ _DECODE_POSE = msgspec.json.Decoder(_PoseMsg).decode
 _DECODE_WRENCH = msgspec.json.Decoder(_WrenchMsg).decode
 _DECODE_BATCH = msgspec.json.Decoder(_BatchMsg).decode
 _WIRE_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
-_MAX_SEC = 9_000_000_000  # the typed path's bound; later seconds take the full check (int64 ns)
 
 POSE_ROW = struct.Struct("<q7d")
 """A pose packed as one row (64 bytes): t (int ns), x y z (m), quaternion x y z w; the pipeline hands
@@ -360,10 +365,7 @@ class Pose:
         except _WIRE_ERRORS:
             return cls.from_json(loads(data))
         ts, p, q = m.timestamp, m.pose.position, m.pose.orientation
-        sec, nsec = ts.sec, ts.nsec
-        if not (0 <= sec < _MAX_SEC and 0 <= nsec < 1_000_000_000):
-            return cls.from_json(loads(data))
-        return cls(sec * 1_000_000_000 + nsec, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), m.frame_id)
+        return cls(ts.sec * 1_000_000_000 + ts.nsec, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), m.frame_id)
 
 
 def _rows(v: Any, width: int, name: str, n: int) -> np.ndarray:
@@ -460,12 +462,7 @@ class PoseBatch:
             return cls.from_json(loads(data))
         stamps, ori = m.timestamps, m.orientations
         n = len(stamps)
-        if not (
-            0 < n <= MAX_BATCH
-            and len(m.positions) == n
-            and (ori is None or len(ori) == n)
-            and all(0 <= s.sec < _MAX_SEC and 0 <= s.nsec < 1_000_000_000 for s in stamps)
-        ):
+        if not (0 < n <= MAX_BATCH and len(m.positions) == n and (ori is None or len(ori) == n)):
             return cls.from_json(loads(data))
         t = np.array([s.sec * 1_000_000_000 + s.nsec for s in stamps], np.int64)
         quat = None if ori is None else np.array(ori, np.float64)
@@ -565,10 +562,7 @@ class Wrench:
         except _WIRE_ERRORS:
             return cls.from_json(loads(data))
         ts, f, t = m.timestamp, m.force, m.torque
-        sec, nsec = ts.sec, ts.nsec
-        if not (0 <= sec < _MAX_SEC and 0 <= nsec < 1_000_000_000):
-            return cls.from_json(loads(data))
-        return cls(sec * 1_000_000_000 + nsec, (f.x, f.y, f.z), (t.x, t.y, t.z))
+        return cls(ts.sec * 1_000_000_000 + ts.nsec, (f.x, f.y, f.z), (t.x, t.y, t.z))
 
     @staticmethod
     def check_bytes(data: bytes) -> bool:
@@ -576,10 +570,10 @@ class Wrench:
         True for a well-formed wrench (what a consumer that only counts wrenches needs to know);
         False when only ``from_bytes`` can say (it may still accept: NaN tokens, ints beyond 64 bits)."""
         try:
-            ts = _DECODE_WRENCH(data).timestamp
+            _DECODE_WRENCH(data)
         except _WIRE_ERRORS:
             return False
-        return 0 <= ts.sec < _MAX_SEC and 0 <= ts.nsec < 1_000_000_000
+        return True
 
 
 @dataclass(slots=True)
