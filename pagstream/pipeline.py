@@ -265,7 +265,7 @@ class RobotPipeline:
         self.poses += n
         out = [_event(Event, (first + k, p)) for k, p in enumerate(poses)]
         try:  # one packed row per pose, as the kind queues them: the encoder reads column views
-            rows = bytearray(b"".join([POSE_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses]))
+            rows = bytearray().join([POSE_ROW.pack(p.t_ns, *p.xyz, *p.quat) for p in poses])
         except (struct.error, TypeError):  # not plain numbers: numpy converts (or refuses) them
             t = np.array([p.t_ns for p in poses], np.int64)
             quat = [p.quat for p in poses] if self.kind is not None else None
