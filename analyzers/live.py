@@ -55,8 +55,8 @@ BURST = 512
 GATHER_S = 0.0005
 """Seconds the intake waits for more samples when a wake-up finds only a few (``zenoh_io.drain``)."""
 ONE_BY_ONE = 4
-"""Most poses of one robot in a burst that go through the pipeline one at a time (``push_one``): below
-this many, one call per pose costs less than packing them into arrays (``push_poses``)."""
+"""Up to this many poses of one robot in a burst go through its pipeline one at a time (``push_one``):
+for so few, one call per pose costs less than packing them into arrays (``push_poses``)."""
 MAX_LATER = 128
 """Most symbols whose annotations may wait (``defer_annotations``) before ``handle_many`` makes them."""
 FIT_MAX_POSES = 20_000
