@@ -144,12 +144,29 @@ def test_window_features_are_the_same_bits_for_any_chunking():
     s = rng.integers(0, 19, 300)
     t = np.cumsum(rng.integers(0, 50_000_000, 300)).astype(np.int64) + 1_700_000_000_000_000_000
     whole = WindowFeatures(19, 12).chunk(s, t)
-    assert np.isfinite(whole).all() and whole.shape == (300, 4 * 19 + 15)
+    assert np.isfinite(whole).all() and whole.shape == (300, 4 * 19 + 17)
     for cuts in ([1, 2, 50, 299], sorted(rng.choice(300, 20, replace=False).tolist())):
         wf, parts = WindowFeatures(19, 12), []
         for lo, hi in zip([0, *cuts], [*cuts, 300], strict=True):
             parts.append(wf.chunk(s[lo:hi], t[lo:hi]) if hi - lo > 1 else wf.push(int(s[lo]), int(t[lo])))
         assert np.array_equal(np.concatenate(parts), whole)
+
+
+def test_the_vertical_share_of_motion_is_the_same_for_any_heading_and_sign():
+    from pagstream.classifiers import WindowFeatures
+
+    def last_columns(direction):
+        xyz = np.outer(np.arange(1, 13), direction) * 1e-3 + [0.4, -0.2, 0.3]
+        rows = WindowFeatures(19, 6, step=1e-3).chunk(np.zeros(12, dtype=np.int64), np.arange(12) * 10**8, xyz)
+        return rows[-1, -2:]
+
+    for heading in (0.0, 1.0, 2.5, -2.0):
+        level = [np.cos(heading), np.sin(heading), 0.0]
+        assert np.allclose(last_columns(level), 0.0)
+        climb = [np.cos(heading), np.sin(heading), 1.0]
+        assert np.allclose(last_columns(climb), np.sqrt(0.5))
+    assert np.allclose(last_columns([0.0, 0.0, -1.0]), 1.0) and np.allclose(last_columns([0.0, 0.0, 1.0]), 1.0)
+    assert np.allclose(WindowFeatures(19, 6).chunk(np.zeros(5, dtype=np.int64), np.arange(5))[:, -2:], 0.0)
 
 
 def test_a_behavior_model_with_the_old_window_features_is_refused_in_one_line(two):

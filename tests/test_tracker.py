@@ -169,7 +169,8 @@ def _geometry_reference(xyz: np.ndarray, step: float, window: int, t_s=None, max
     """The geometry columns as documented, in plain numpy: the position from the first symbol's in
     unit steps (sign * log1p), displacements between consecutive symbols of more than 4 steps plus
     ``max_speed`` (m/s) times the seconds between them left out (a logger jump), then the unit
-    direction of the motion over the last window // 3 (at least 2) and the last ``window`` symbols."""
+    direction of the motion over the last window // 3 (at least 2) and the last ``window`` symbols,
+    then the absolute of each direction's z (its vertical share)."""
     d = np.diff(xyz, axis=0, prepend=xyz[:1])
     dt = np.zeros(len(xyz)) if t_s is None else np.diff(t_s, prepend=t_s[:1])
     d[np.linalg.norm(d, axis=1) > 4.0 * step + max_speed * dt] = 0.0
@@ -180,7 +181,7 @@ def _geometry_reference(xyz: np.ndarray, step: float, window: int, t_s=None, max
         move = q - q[idx]
         norm = np.linalg.norm(move, axis=1, keepdims=True)
         cols.append(np.where(norm / step > 1e-9, move / np.where(norm > 0, norm, 1.0), 0.0))
-    return np.hstack(cols)
+    return np.hstack([*cols, np.abs(cols[1][:, 2:]), np.abs(cols[2][:, 2:])])
 
 
 def test_the_geometry_columns_are_the_documented_ones_with_a_logger_jump_bridged():
@@ -192,7 +193,7 @@ def test_the_geometry_columns_are_the_documented_ones_with_a_logger_jump_bridged
     s = rng.integers(0, 19, n)
     X = window_features(s, np.arange(n, dtype=np.int64) * 10**7, 19, 12, xyz, step)
     geo = X[:, 4 * 19 + 6 :]
-    assert geo.shape == (n, 9) and np.allclose(geo, _geometry_reference(xyz, step, 12), rtol=0, atol=1e-12)
+    assert geo.shape == (n, 11) and np.allclose(geo, _geometry_reference(xyz, step, 12), rtol=0, atol=1e-12)
     assert (geo[20:58, 5] < -0.99).all() and (geo[70:115, 5] > 0.99).all()  # down, then up, in world z
     assert abs(geo[-1, 2]) < np.log1p(4.0)  # back near the start height: the jump added nothing
     assert (window_features(s, np.arange(n) * 10**7, 19, 12)[:, 4 * 19 + 6 :] == 0).all()  # no positions: 0
@@ -464,3 +465,40 @@ def test_a_task_whose_behaviors_alternate_trusts_its_short_window_more():
         weaker.tracker.emission_power_ = power
         weaker.tracker.__dict__.pop("_linear_cache", None)
         assert chosen >= online_metrics({"behavior": weaker}, test)["frame_accuracy_all"] + 0.005
+
+
+def _level_or_vertical_runs(n_runs: int, seed: int, vertical: bool):
+    """Runs of ``rise`` and ``level`` segments of the same symbols at the same pace: a rise goes up
+    or down, a level move any heading, so only the vertical share of the motion tells them apart
+    (``vertical``), or (not ``vertical``) both are level and ``rise`` is twice as fast."""
+    rng = np.random.default_rng(seed)
+    runs = []
+    for _ in range(n_runs):
+        xyz, t, lab, here, now = [], [], [], rng.uniform(-1, 1, 3), 0
+        for k in range(8):
+            name = ("rise", "level")[k % 2]
+            heading = rng.uniform(0, 2 * np.pi)
+            d = [np.cos(heading), np.sin(heading), 0.0]
+            if name == "rise" and vertical:
+                d = [0.0, 0.0, rng.choice([-1.0, 1.0])]
+            dt = 10**8 if vertical or name == "level" else 5 * 10**7
+            for _ in range(int(rng.integers(8, 14))):
+                here, now = here + 0.01 * np.asarray(d), now + dt
+                xyz.append(here)
+                t.append(now)
+                lab.append(name)
+        symbols = rng.integers(0, 19, len(t))
+        runs.append(((symbols, np.array(t, dtype=np.int64), np.array(xyz)), np.array(lab)))
+    return runs
+
+
+@pytest.mark.parametrize("vertical", [True, False])
+def test_the_vertical_share_of_motion_is_learned_from_only_where_it_tracks_held_out_runs_better(vertical):
+    train, test = _level_or_vertical_runs(6, 0, vertical), _level_or_vertical_runs(3, 1, vertical)
+    with expected_fit_warnings():
+        tracker = BehaviorTracker(base=19, step=0.01, window=8, emission_power=1.0).fit(*zip(*train, strict=True))
+    assert tracker.features_.endswith("+vertical") == vertical
+    states = np.array(tracker.states_)
+    for (s, t, xyz), lab in test:
+        rows = window_features(s, t, 19, tracker.window_size, xyz, tracker.step)
+        assert (states[tracker.posteriors(rows).argmax(axis=1)] == lab).mean() > 0.8  # without: 0.41-0.68
