@@ -680,6 +680,7 @@ class Analyzer:
                 p = self.robots.get(robot)
                 if p is not None:
                     self.annotate(robot)
+                    self._attachment = None  # made by silence, not by a message
                     self._send(robot, p.flush(), time.time_ns())
                 self.evict(robot)
 
@@ -725,6 +726,7 @@ class Analyzer:
         """Close every open run (final annotations)."""
         for robot, p in self.robots.items():
             self.annotate(robot)
+            self._attachment = None  # made by the close, not by a message
             self._send(robot, p.flush(), time.time_ns())
 
     def _robot_stats(self, robot: str) -> dict[str, int]:

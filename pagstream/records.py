@@ -50,7 +50,7 @@ __all__ = [
     "split_topic",
 ]
 
-ROBOT_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+ROBOT_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}\Z")  # \Z: "$" would take a final newline
 MAX_ROBOT_NAME = 64
 """Longest robot name, characters: names come from the network and key every per-robot state."""
 MAX_BATCH = 10_000

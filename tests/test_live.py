@@ -352,6 +352,27 @@ def test_a_drained_queue_gives_what_one_message_at_a_time_gives_faults_included(
         assert analyze(burst) == (one, totals), burst
 
 
+def test_what_close_makes_carries_no_other_message_s_send_time():
+    """The final annotations ``close`` makes are caused by no message: they carry no attachment
+    (they carried the last message handled, another robot's), for any burst size."""
+    from pagstream.analyzers.live import Analyzer
+    from pagstream.analyzers.model_files import load_models
+
+    models = load_models()
+    msgs = _replayed([FOUR[0]], faults=False)[:640] + _replayed([FOUR[1]], faults=False)[:5]
+    msgs = [(k.replace(k.split("/")[1], "late") if i >= 640 else k, d, t, a) for i, (k, d, t, a) in enumerate(msgs)]
+    for burst in (1, 5, 512):
+        outs: list = []
+        an = Analyzer(models=models, emit=lambda r, s, d, lt, att: outs.append((r, s, d, att)))
+        for i in range(0, len(msgs), burst):
+            an.handle_many([(k, d, 0, a) for k, d, _, a in msgs[i : i + burst]])
+        before = len(outs)
+        an.close()
+        finals = outs[before:]
+        assert {r for r, *_ in finals} == {"hiro", "late"} and any(b'"final":true' in d for _, _, d, _ in finals)
+        assert [att for *_, att in finals] == [None] * len(finals), burst
+
+
 def test_annotations_made_later_are_the_ones_made_at_once():
     """``defer_annotations`` (the zenoh intake's mode): the grammar goes out first and the
     annotations when the intake is idle, a run's end (its outcome) waiting with them; whatever the

@@ -95,7 +95,7 @@ def test_robot_names_follow_one_rule_everywhere():
     assert rec.robot_name("XX+r0.4338") == "XX_r0_4338"
     assert len(rec.robot_name("a" * 500)) == rec.MAX_ROBOT_NAME
     assert rec.split_topic("/pag/cell1-arm_2/pose") == ("cell1-arm_2", "pose")
-    for bad in ("pag/a.b/pose", "pag/" + "a" * 65 + "/pose", "pag//pose", "other/r/pose"):
+    for bad in ("pag/a.b/pose", "pag/" + "a" * 65 + "/pose", "pag//pose", "other/r/pose", "pag/r1\n/pose"):
         with pytest.raises(DecodeError):
             rec.split_topic(bad)
 
