@@ -86,7 +86,7 @@ def test_the_executable_starts_inside_its_own_interrupt_handling():
     import pagstream
 
     assert pagstream.AffEncoder.__module__ == "pagstream.encoders" and "Pose" in dir(pagstream)
-    assert pagstream.dcc.authors_order(1).size == 3  # a submodule, as the README uses it
+    assert pagstream.dcc.authors_order(1).size == 7  # a submodule (DCC7), as the README uses it
     assert len(dir(pagstream)) == len(set(dir(pagstream))) and "importlib" not in dir(pagstream)
 
 

@@ -363,7 +363,7 @@ def test_what_close_makes_carries_no_other_message_s_send_time():
     msgs = [(k.replace(k.split("/")[1], "late") if i >= 640 else k, d, t, a) for i, (k, d, t, a) in enumerate(msgs)]
     for burst in (1, 5, 512):
         outs: list = []
-        an = Analyzer(models=models, emit=lambda r, s, d, lt, att: outs.append((r, s, d, att)))
+        an = Analyzer(models=models, emit=lambda r, s, d, lt, att, outs=outs: outs.append((r, s, d, att)))
         for i in range(0, len(msgs), burst):
             an.handle_many([(k, d, 0, a) for k, d, _, a in msgs[i : i + burst]])
         before = len(outs)
