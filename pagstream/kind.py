@@ -1012,6 +1012,13 @@ class KindTracker:
         z w each): the pipeline's path for a burst of poses; the same as ``push`` of their values."""
         self._queue += rows
 
+    def settle(self) -> None:
+        """No symbol waits for its annotation, so every later one completes at a later pose: the
+        queued poses are integrated once ``MAX_POSES_QUEUED`` wait (the same state), and a robot
+        at rest, whose poses complete no symbol, holds a bounded queue."""
+        if len(self._queue) >= MAX_POSES_QUEUED * POSE_ROW.size:
+            self._integrate(None)
+
     def push_wrench(self, t, w) -> None:
         """Wrench samples (N, N m), shape (n, 6)."""
         try:

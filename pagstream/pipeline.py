@@ -231,6 +231,8 @@ class RobotPipeline:
                 self.kind.push_rows(row)
         g = self._enc.push(t1, x1)
         if not g.symbol.size:
+            if self.kind is not None and not self._deferred:
+                self.kind.settle()
             if self._wait is None:
                 return [_event(Event, (sample, pose))]
             return [_event(Event, (sample, pose)), *self._pause(t, xyz, sample)]
@@ -365,6 +367,8 @@ class RobotPipeline:
             else:
                 kind.push(t, xyz, quat)
         g = self._enc.push(t, xyz)
+        if kind is not None and not g.symbol.size and not self._deferred:
+            kind.settle()
         wait = self._wait
         if wait is not None and one:  # one pose (the live path): one comparison when not paused
             if not g.symbol.size:

@@ -244,6 +244,33 @@ def test_online_kind_from_first_contact_on_and_any_chunking(models, synthetic):
     assert anns2 == [*anns, whole.final]
 
 
+def test_a_robot_at_rest_holds_a_bounded_queue_and_the_same_kinds(models, synthetic):
+    """Poses that complete no symbol (a robot standing still, streaming) are integrated once
+    MAX_POSES_QUEUED wait, not kept until the next symbol: the queue stays bounded and the
+    annotations are those of the whole run at once."""
+    import dataclasses
+
+    from pagstream.kind import MAX_POSES_QUEUED
+    from pagstream.records import POSE_ROW, Pose
+
+    _, test = synthetic
+    run = next(lr.run for lr in test if lr.run.kind == "+x+r")
+    k, rest = run.t.size // 2, 3000
+    dt = int(np.median(np.diff(run.t)))
+    t = np.r_[run.t[:k], run.t[k - 1] + dt * np.arange(1, rest + 1), run.t[k:] + dt * rest]
+    idx = np.r_[np.arange(k), np.full(rest, k - 1), np.arange(k, run.t.size)]
+    still = dataclasses.replace(run, t=t, xyz=run.xyz[idx], quat=run.quat[idx])
+    whole = analyze_run(still, _pipeline(models))
+    pipe, events, most = _pipeline(models), [], 0
+    for i in range(t.size):
+        events += pipe.push_one(Pose(int(t[i]), tuple(still.xyz[i].tolist()), tuple(still.quat[i].tolist()), "w"))
+        most = max(most, len(pipe.kind._queue))
+    events += pipe.flush()
+    assert most <= MAX_POSES_QUEUED * POSE_ROW.size  # it held all 3000 before
+    anns = [e.record for e in events if type(e.record) is records.Annotation]
+    assert anns == [*whole.annotations, whole.final] and whole.final.kind
+
+
 def test_poses_without_a_usable_orientation_are_kept_counted_and_hold_the_one_before(models, synthetic):
     """An all-zero quaternion (a driver's "unknown") or a NaN one: the pose and its position are kept,
     the kind features hold the orientation before it, and the run's end counts them."""
