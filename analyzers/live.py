@@ -223,8 +223,8 @@ class Analyzer:
             if log_time is None:
                 log_time = wall = wall or time.time_ns()
             if att is not None:
-                if type(att) is not bytes:
-                    att = att.to_bytes() if hasattr(att, "to_bytes") else bytes(att)
+                if type(att) is not bytes and (att := self._attachment_bytes(robot, att)) is None:
+                    continue
                 c = counted.get(key)
                 if c is None:
                     counted[key] = [robot, att]
@@ -258,6 +258,15 @@ class Analyzer:
             self._push_poses(robot, poses)
         while self._n_later > MAX_LATER and self._later:
             self.annotate(next(iter(self._later)))
+
+    def _attachment_bytes(self, robot: str, att) -> bytes | None:
+        """An attachment as bytes (zenoh's ZBytes, a buffer); None for anything else (a fault,
+        counted: the message is skipped)."""
+        try:
+            return att.to_bytes() if type(att) is not int and hasattr(att, "to_bytes") else bytes(memoryview(att))
+        except (TypeError, ValueError, OverflowError) as err:
+            self.fault(robot, "bad attachment", f"{type(att).__name__}: {err}"[:60])
+            return None
 
     def _push(self, robot: str, stream: str, record, att: bytes | None, log_time: int) -> None:
         """One record other than a single pose into its robot's pipeline. What waits for that robot

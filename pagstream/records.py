@@ -78,6 +78,8 @@ def key(robot: str, stream: str) -> str:
 
 def split_topic(name: str) -> tuple[str, str]:
     """``(robot, stream)`` from a topic or key such as ``/pag/r1/pose``; DecodeError otherwise."""
+    if type(name) is not str:
+        raise DecodeError(f"{name!r:.80} is not a pagstream stream name (not text)")
     parts = name.strip("/").split("/")
     if len(parts) != 3 or parts[0] != "pag" or not ROBOT_RE.match(parts[1]):
         raise DecodeError(

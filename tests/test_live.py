@@ -352,6 +352,23 @@ def test_a_drained_queue_gives_what_one_message_at_a_time_gives_faults_included(
         assert analyze(burst) == (one, totals), burst
 
 
+def test_keys_and_attachments_of_the_wrong_type_are_counted_faults_never_a_crash():
+    """A caller handing ``handle_many`` what zenoh never gives (a bytes key, an attachment that is
+    an int, a str or a float) gets one fault per message, skipped; the next good message is taken."""
+    from pagstream.analyzers.live import Analyzer
+    from pagstream.recorders.zenoh_io import pack_attachment
+
+    msgs = [m for m in _replayed([FOUR[0]], faults=False)[:40] if m[0].endswith("/pose")]
+    odd = [(k.encode(), d, 0, a) for k, d, _, a in msgs[:1]] + [
+        (k, d, 0, bad) for (k, d, _, _), bad in zip(msgs[1:4], (300, "abc", 1.5), strict=True)
+    ]
+    an = Analyzer()
+    an.handle_many([*odd, (msgs[4][0], msgs[4][1], 0, bytearray(pack_attachment(0, 9)))])
+    totals = an.totals()
+    assert totals["faults"] == {"bad key": 1, "bad attachment": 3} and totals["received"] == 1
+    assert an.robots["hiro"].poses == 1
+
+
 def test_what_close_makes_carries_no_other_message_s_send_time():
     """The final annotations ``close`` makes are caused by no message: they carry no attachment
     (they carried the last message handled, another robot's), for any burst size."""
