@@ -27,6 +27,8 @@ __all__ = [
     "choose_max_speed",
     "nice_step",
     "TARGET_SYMBOLS_PER_SEGMENT",
+    "FEW_RUNS_TARGET_SYMBOLS",
+    "target_symbols",
     "FIT_FACTOR",
 ]
 
@@ -45,6 +47,19 @@ behavior names, not by these factors."""
 TARGET_SYMBOLS_PER_SEGMENT = 30
 """The unit step chosen from data gives about this many symbols to the median behavior segment
 (HIRO: median segment path 30 mm, so 1 mm)."""
+
+FEW_RUNS = 24
+FEW_RUNS_TARGET_SYMBOLS = 80
+"""On fewer than ``FEW_RUNS`` runs the step gives the median segment about this many symbols: the
+window classifier names a new behavior a few symbols late, and a finer step makes those symbols
+shorter (6 welding runs: 2 -> 1 mm, online 88.2% -> 90.0%; every other task measured the same or
+higher). Not on more runs: on HIRO's ~139 per fold, 0.5 mm lowered the real failures' frames from
+87.1% to 80.2% and flagged 88.5% of the failures instead of 99.3% (docs/any-task.md)."""
+
+
+def target_symbols(n_runs: int) -> int:
+    """Symbols in the median behavior segment that the chosen step aims at for ``n_runs`` runs."""
+    return FEW_RUNS_TARGET_SYMBOLS if n_runs < FEW_RUNS else TARGET_SYMBOLS_PER_SEGMENT
 
 
 def nice_step(x: float) -> float:
@@ -130,12 +145,12 @@ def _segment_paths(runs: Sequence[Run], max_speed: float) -> list[float]:
 
 
 def choose_step(runs: Sequence[Run], max_speed: float | None = None) -> float:
-    """A unit step (m) giving the median behavior segment about ``TARGET_SYMBOLS_PER_SEGMENT``
+    """A unit step (m) giving the median behavior segment about ``target_symbols(len(runs))``
     symbols, rounded to 1/2/5 x 10^k."""
     paths = _segment_paths(runs, max_speed or choose_max_speed(runs))
     if not paths:
         raise ModelError("cannot choose a unit step: the runs do not move")
-    return nice_step(float(np.median(paths)) / TARGET_SYMBOLS_PER_SEGMENT)
+    return nice_step(float(np.median(paths)) / target_symbols(len(runs)))
 
 
 def no_symbols_reason(runs: Sequence[Run], step: float, max_speed: float) -> str:
@@ -145,12 +160,12 @@ def no_symbols_reason(runs: Sequence[Run], step: float, max_speed: float) -> str
     paths = _segment_paths(runs, max_speed)
     if not paths:
         return f"at the {step:g} m unit step: the runs do not move (jumps above {max_speed:.3g} m/s left out)"
-    p = float(np.median(paths))
-    fit = nice_step(p / TARGET_SYMBOLS_PER_SEGMENT)
+    p, n = float(np.median(paths)), target_symbols(len(runs))
+    fit = nice_step(p / n)
     seg = f"the runs' median behavior segment travels {p:.3g} m (jumps above {max_speed:.3g} m/s left out)"
     if fit == step:
-        return f"at the {step:g} m unit step (chosen from the recordings: 30 symbols in the median segment): {seg}"
-    return f"at the {step:g} m unit step (given): {seg}; a {fit:g} m step gives it about 30 symbols"
+        return f"at the {step:g} m unit step (chosen from the recordings: {n} symbols in the median segment): {seg}"
+    return f"at the {step:g} m unit step (given): {seg}; a {fit:g} m step gives it about {n} symbols"
 
 
 def _number(v: Any) -> bool:

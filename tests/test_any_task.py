@@ -190,7 +190,7 @@ def test_the_paper_protocol_on_a_tiny_foreign_set_gives_its_table_without_librar
     assert rows and all(ln[-1].endswith("%") for ln in rows)  # no paper figure beside another task's rows
     chosen = Task.from_runs(two_phase(2, 7))  # what train chooses: the protocol encodes at it, not at 1 mm
     line = next(ln for ln in r.stdout.splitlines() if ln.startswith("encoding:"))
-    assert f"encoding: 2 runs, step 5 mm, jumps above {chosen.max_speed:g} m/s" in line and chosen.step == 0.005, line
+    assert f"encoding: 2 runs, step 2 mm, jumps above {chosen.max_speed:g} m/s" in line and chosen.step == 0.002, line
     assert "(step and jump speed chosen from all the recordings, as train does)" in line, line
 
 
@@ -236,7 +236,18 @@ def test_the_unit_step_follows_the_motion_not_the_sample_rate_times_the_noise():
         trans = [(0, "sweep"), (int(4e9), "finish")]
         return [Run("arm", f"r{i}", (t * 1e9).astype(np.int64) + i, xyz, transitions=trans) for i in range(3)]
 
-    assert choose_step(runs(30)) == choose_step(runs(700)) == 0.002
+    assert choose_step(runs(30)) == choose_step(runs(700)) == 0.0005  # 3 runs: ~80 symbols a segment
+
+
+def test_few_runs_get_a_finer_step_than_many_runs_of_the_same_motion():
+    from pagstream.run import Run
+    from pagstream.task import choose_step
+
+    t = np.arange(0, 4.0, 0.01)
+    x = 0.06 * t / 4.0  # every run one 60 mm reach
+    one = Run("arm", "r", (t * 1e9).astype(np.int64), np.c_[x, 0 * x, 0 * x], transitions=[(0, "reach")])
+    assert choose_step([one] * 6) == 0.001  # ~60 symbols: a late label costs fewer frames
+    assert choose_step([one] * 24) == 0.002  # 30 symbols, as before
 
 
 def test_a_clock_that_jumps_across_the_int64_range_still_chooses_a_step():

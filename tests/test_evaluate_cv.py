@@ -23,7 +23,7 @@ from .tasks import two_phase, write_task
 
 @pytest.fixture(scope="module")
 def pushes(tmp_path_factory):
-    """Six push/retract runs (the data choose a 5 mm step), run 1 failed: held out in fold 1 of
+    """Six push/retract runs (the data choose a 2 mm step on 3 training runs), run 1 failed: held out in fold 1 of
     ``KFold(2, shuffle=True, random_state=0)``, whose training runs (0, 3, 4) are all successes."""
     runs = two_phase(6, 0)
     runs[1] = dataclasses.replace(runs[1], outcome="failure")
@@ -60,12 +60,12 @@ def test_online_cv_chooses_each_fold_s_step_and_jump_speed_from_its_training_run
     _, runs = pushes
     folds = KFold(2, shuffle=True, random_state=0).split(np.arange(6))
     chosen = [Task.from_runs([runs[i] for i in tr]) for tr, _ in folds]
-    assert {t.step for t in chosen} == {0.005}  # not the 1 mm default
+    assert {t.step for t in chosen} == {0.002}  # not the 1 mm default
     cv = pushes_cv["online_cv"]
     assert cv["fold_encodings"] == [{"step_m": t.step, "max_speed_m_s": t.max_speed} for t in chosen]
     line = format_encoding_summary(pushes_cv["encoding"])
     speeds = " / ".join(f"{t.max_speed:g} m/s" for t in chosen)
-    assert f"encoding: 6 runs, step 5 mm in every fold, jumps above {speeds} by fold" in line, line
+    assert f"encoding: 6 runs, step 2 mm in every fold, jumps above {speeds} by fold" in line, line
     assert "(step and jump speed chosen from each fold's training runs, as train does)" in line, line
 
 

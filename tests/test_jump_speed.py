@@ -412,7 +412,7 @@ def test_isolated_glitch_samples_do_not_choose_the_step_or_the_jump_speed(value,
         warnings.simplefilter("error")  # no RuntimeWarning leaks
         got = Task.from_runs(glitchy(clean, value, every))
         assert got.mismatches(glitchy(clean, value, every)) == []
-    assert got.step == want.step == 0.02  # a 0.5 m segment: ~30 steps
+    assert got.step == want.step == 0.005  # a 0.5 m segment on 4 runs: ~80 steps
     assert got.max_speed == pytest.approx(want.max_speed, rel=0.05)
     assert got.path_m == pytest.approx(want.path_m, rel=0.05)
     assert got.sample_dt_s == want.sample_dt_s
@@ -429,7 +429,7 @@ def test_a_training_without_symbols_says_the_step_and_why():
         with pytest.raises(
             InputError,
             match=r"no training run gives a symbol at the 1000 m unit step \(given\): the runs' median behavior "
-            r"segment travels 69.[0-9] m \(jumps above 70 m/s left out\); a 2 m step gives it about 30 symbols",
+            r"segment travels 69.[0-9] m \(jumps above 70 m/s left out\); a 1 m step gives it about 80 symbols",
         ):
             fit_task(runs, task, encoder="AFF", base=19, step=1000.0, max_speed=70.0)
 
