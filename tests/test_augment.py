@@ -96,15 +96,16 @@ def test_copies_with_wrong_labels_are_not_learned_from(pushes):
     assert t.augmented_ == 0
 
 
-def _six_and_six(runs):
-    """The first 6 runs labelled to train on, the other 6 to test, and ``fit_task``'s encoding."""
-    task = Task.from_runs(runs[:6])
+def _six_and_six(runs, step: float):
+    """The first 6 runs labelled to train on, the other 6 to test, and ``fit_task``'s encoding, at
+    ``step`` (m: the step 30 symbols a segment give, at which the copies were measured)."""
+    task = Task.from_runs(runs[:6], step=step)
     train, test = (label_runs(r, "aff", 19, task.step, task.max_speed) for r in (runs[:6], runs[6:]))
     return train, test, dict(encoder="AFF", base=19, step=task.step, max_speed=task.max_speed)
 
 
 def test_copies_help_a_task_whose_held_out_runs_differ_in_speed_and_scale():
-    train, test, kw = _six_and_six(welding(12, 0))
+    train, test, kw = _six_and_six(welding(12, 0), 0.002)
     with expected_fit_warnings():
         plain = fit_task(train, "behavior", augmenter=None, **kw)
         more = fit_task(train, "behavior", **kw)
@@ -120,7 +121,7 @@ def test_eight_copies_help_a_small_training_set_where_four_did_not():
     """The drawers (dwells of random length) on 6 training runs: 4 copies per run did not pass the
     tracker's held-out check on seed 0, 8 do (offered below ``few_runs`` runs) and track the
     held-out runs better; the segment model learns from the first 4 either way."""
-    train, test, kw = _six_and_six(drawers(12, 0))
+    train, test, kw = _six_and_six(drawers(12, 0), 0.005)
     with expected_fit_warnings():
         four = fit_task(train, "behavior", augmenter=RunAugmenter(few_runs=6), **kw)
         eight = fit_task(train, "behavior", **kw)
