@@ -52,7 +52,7 @@ FEW_RUNS = 24
 FEW_RUNS_TARGET_SYMBOLS = 80
 """On fewer than ``FEW_RUNS`` runs the step gives the median segment about this many symbols: the
 window classifier names a new behavior a few symbols late, and a finer step makes those symbols
-shorter (6 welding runs: 2 -> 1 mm, online 88.2% -> 90.0%; every other task measured the same or
+shorter (6 welding runs: 2 -> 1 mm, online 88.2% -> 89.97%; every other task measured the same or
 higher). Not on more runs: on HIRO's ~139 per fold, 0.5 mm lowered the real failures' frames from
 87.1% to 80.2% and flagged 88.5% of the failures instead of 99.3% (docs/any-task.md)."""
 
