@@ -33,6 +33,7 @@ from .errors import EncodingError, InputError, ModelError
 from .features import EditDistanceClassifier, PhaseCounts, PhaseHistogram, pad_grammars
 from .kind import TreeEnsemble
 from .records import Annotation
+from .task import FEW_RUNS
 
 __all__ = [
     "make_behavior_model",
@@ -509,7 +510,7 @@ class BehaviorTracker(_LinearCache):
     HOLD = 0.01  # the published behavior leaves the learned transitions only when they hold less than this
     WINDOWS = (12, 8, 4)  # the windows (symbols) ``auto`` chooses from, the first on ties
     COPIES = (4, 8)  # copies per run the held-out check chooses from (or none), the fewest on ties
-    VERTICAL_RUNS = 24  # the vertical share of the motion is offered on fewer training runs only (as 8 copies)
+    VERTICAL_RUNS = FEW_RUNS  # the vertical share of the motion is offered on fewer training runs only
     LAYOUT = 3  # version of the WindowFeatures columns; a model with another layout must be retrained
 
     def __init__(

@@ -49,6 +49,9 @@ TARGET_SYMBOLS_PER_SEGMENT = 30
 (HIRO: median segment path 30 mm, so 1 mm)."""
 
 FEW_RUNS = 24
+"""Below this many training runs the models are short of data: the step is finer, the tracker may
+take 8 copies per run (``training.RunAugmenter``) and the vertical share of the motion
+(``BehaviorTracker``); HIRO's ~139 runs per fold lost real-failure frames to each of the three."""
 FEW_RUNS_TARGET_SYMBOLS = 80
 """On fewer than ``FEW_RUNS`` runs the step gives the median segment about this many symbols: the
 window classifier names a new behavior a few symbols late, and a finer step makes those symbols

@@ -24,7 +24,7 @@ from .errors import InputError
 from .features import PhaseHistogram, pad_grammars
 from .progress import bar
 from .run import behavior_at
-from .task import Task, choose_max_speed, no_symbols_reason
+from .task import FEW_RUNS, Task, choose_max_speed, no_symbols_reason
 
 __all__ = [
     "TaskModel",
@@ -202,7 +202,7 @@ class RunAugmenter:
         self,
         n_copies: int = 4,
         few_copies: int = 8,
-        few_runs: int = 24,
+        few_runs: int = FEW_RUNS,
         speed: tuple[float, float] = (0.75, 1.33),
         scale: tuple[float, float] = (0.85, 1.15),
         knots: int = 4,
