@@ -471,7 +471,10 @@ def load_models(paths: list[str | os.PathLike] | None = None) -> dict[str, TaskM
         out[m.task] = m
     encs = {(m.encoder, m.base, m.step) for m in out.values()}
     if len(encs) > 1:
-        raise ModelError(f"models disagree on encoder/base/step: {sorted(encs)}")
+        raise ModelError(
+            f"models disagree on encoder/base/step: {sorted(encs)} "
+            "(train them with the same --encoder, --base and --step)"
+        )
     return out
 
 
